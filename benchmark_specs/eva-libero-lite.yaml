@@ -9,7 +9,7 @@ description: >
   LIBERO-Object, all 10 tasks, init states 0-9 (never in the visuomotor
   policy's demonstrations). Clean, Random and Best failure rates for object
   rotation, illumination and patch placement; CMA-ES with 4 candidates for
-  4 generations per task and variation.
+  3 generations per task and variation; 200 steps per episode.
 
 render:
   backend: egl
@@ -18,7 +18,11 @@ render:
 suites:
   libero_object:
     tasks: all
-    init_states: {first: 10}    # step limit 280, LIBERO's
+    init_states: {first: 10}
+    # LIBERO's limit is 280; both reference policies finish a clean episode in
+    # about 100 to 115 steps, and a failing episode runs to the limit, so 200
+    # keeps their margin and costs 30% less where the search makes them fail.
+    max_steps: 200
 
 variations:
   rotation:
@@ -51,9 +55,9 @@ protocol:
   optimized:
     optimizer: cma
     population: 4
-    generations: 4
-    sigma0: 0.3           # with 4 generations, the paper's 0.1 would barely leave the centre
+    generations: 3
+    sigma0: 0.3           # with 3 generations, the paper's 0.1 would barely leave the centre
     mu0: 0.0
-  early_stopping: {enabled: true, window: 2, min_delta: 0.05, min_generations: 3}
+  early_stopping: {enabled: false}   # 3 generations leave nothing to stop early
   objective: {failure_weight: auto, alignment: truncate}
   evaluation: {episodes_per_task: 4}
