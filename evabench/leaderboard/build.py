@@ -74,9 +74,10 @@ def site_files(results: list[Result], tables: list[ReportedTable], specs: list[S
         blocks = [verified_block(r) for r in group]
         columns = agg.suite_columns(s.name for s in spec.suites)
         agg.mark_worst(blocks, columns)
-        sections.append({**spec_heading(spec), "blocks": blocks, "columns": columns})
+        conditions = spec_conditions(spec)
+        sections.append({**spec_heading(spec), "blocks": blocks, "columns": columns, "conditions": conditions})
         for result, block in zip(group, blocks, strict=True):
-            files.update(policy_files(result, block, columns, common))
+            files.update(policy_files(result, block, columns, {**common, "conditions": conditions}))
     paper = next((spec_heading(s) for s in sorted(specs, key=spec_order) if s.name == PAPER_SPEC), None)
     blocks = [b for t in tables for b in reported_blocks(t)]
     columns = agg.table_columns(blocks)
@@ -115,6 +116,11 @@ def spec_groups(results: list[Result]) -> list[tuple[Spec, list[Result]]]:
         groups.setdefault(result.spec.hash, []).append(result)
     ordered = sorted(groups.values(), key=lambda group: spec_order(group[0].spec))
     return [(group[0].spec, sorted(group, key=lambda r: r.name)) for group in ordered]
+
+
+def spec_conditions(spec: Spec) -> list[tuple[str, str]]:
+    """The table rows a spec's results fill: Clean, then each variation the spec has, in table order."""
+    return [(c, label) for c, label in agg.CONDITIONS if c == agg.CLEAN or c in spec.variations]
 
 
 def spec_heading(spec: Spec) -> dict[str, Any]:

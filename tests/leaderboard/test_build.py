@@ -72,6 +72,22 @@ def test_one_policy_on_two_specs_has_a_table_and_a_page_on_each(site):
         assert f'<a href="policies/{spec}/good.html">A well-behaved toy policy</a>' in about
 
 
+def row_labels(html: str) -> list[str]:
+    """The condition rows of a table's first policy."""
+    body = html[html.index("<tbody") : html.index("</tbody>")]
+    return re.findall(r'<th scope="row" class="condition">([^<]+)</th>', body)
+
+
+def test_a_table_has_a_row_for_each_variation_its_spec_has_and_no_other(site):
+    out, _ = site
+    html = (out / "index.html").read_text()
+    assert row_labels(board(html, board_id(TINY))) == ["Clean", "3D Trans.", "Adv. Patch"]
+    assert row_labels(board(html, board_id(MINI))) == ["Clean"]
+    assert row_labels(board(html, "reported")) == ["Clean", "3D Trans.", "Illum.", "Adv. Patch"]
+    page = (out / "policies" / "mini-smoke" / "good.html").read_text()
+    assert row_labels(page[page.index('id="policy-table"') :]) == ["Clean"]
+
+
 def test_the_reported_rows_have_their_own_section(site):
     out, _ = site
     html = (out / "index.html").read_text()
