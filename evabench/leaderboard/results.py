@@ -29,8 +29,9 @@ every check passes:
   the folder, are PNG files, and belong to recorded episodes. Frames are
   illustrations: no digest covers them.
 
-Episodes are not re-run here (the build has no policy); CI re-runs a sample
-with `evabench verify` before a result is accepted into `leaderboard/`.
+Episodes are not re-run here (the build has no policy): `evabench add-result`
+re-runs a sample before it files a result, and CI re-runs a sample of every
+committed result (tests/test_committed_results.py).
 """
 
 from __future__ import annotations

@@ -1,0 +1,49 @@
+"""The results committed under leaderboard/ reproduce: CI re-runs a few recorded episodes of each.
+
+The leaderboard build checks digests and aggregates but runs no policy; this is
+where a committed number is tied to the code as it is now. Every committed
+result's submission lives in submissions/<name>/, so each one can be re-run
+here; a change that alters what a reference policy does (rendering, physics,
+the episode loop, the weights) fails here until its results are re-run and
+re-committed.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from evabench.leaderboard.results import load_specs, result_folders
+from evabench.verify import verify_run
+from tests.conftest import REPO
+
+LEADERBOARD = REPO / "leaderboard"
+SAMPLE = 3
+"""Episodes re-run per result: the sample takes one from each phase in turn (best, clean, optimized first)."""
+
+COMMITTED = sorted(result_folders(LEADERBOARD))
+
+
+def trusted_spec(folder: Path) -> Path:
+    specs, problems = load_specs([REPO / "benchmark_specs"])
+    assert not problems
+    spec_hash = json.loads((folder / "summary.json").read_text())["spec"]["hash"]
+    return specs[spec_hash].source
+
+
+def test_there_are_committed_results_to_re_run():
+    assert {f"{f.parent.name}/{f.name}" for f in COMMITTED} >= {"eva-libero-lite-clean/visuomotor"}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("folder", COMMITTED, ids=lambda f: f"{f.parent.name}/{f.name}")
+def test_a_committed_result_reproduces(folder: Path):
+    submission = REPO / "submissions" / folder.name
+    assert submission.is_dir(), f"{folder}: no submissions/{folder.name}/ to re-run it with"
+    report = verify_run(folder, SAMPLE, spec_path=trusted_spec(folder), submission_path=submission)
+    assert report.problems == []
+    assert len(report.rows) == SAMPLE
+    disagreeing = [(row["key"], row["same"]) for row in report.rows if not row["agree"]]
+    assert disagreeing == []
