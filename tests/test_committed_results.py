@@ -34,7 +34,8 @@ def trusted_spec(folder: Path) -> Path:
 
 
 def test_there_are_committed_results_to_re_run():
-    assert {f"{f.parent.name}/{f.name}" for f in COMMITTED} >= {"eva-libero-lite-clean/visuomotor"}
+    committed = {f"{f.parent.name}/{f.name}" for f in COMMITTED}
+    assert committed >= {"eva-libero-lite-clean/visuomotor", "eva-libero-lite/visuomotor"}
 
 
 @pytest.mark.slow
