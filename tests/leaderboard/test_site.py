@@ -112,9 +112,15 @@ def test_each_spec_has_a_table_of_its_suites_and_the_paper_one_of_its_own(visit,
         assert heads == ["Policy", "Condition", *suites[name], "Avg."]
         phases = page.eval_on_selector_all(f"{table} thead tr:nth-child(2) th", "ths => ths.map(t => t.innerText)")
         assert [p.strip() for p in phases] == ["Rand.", "Best"] * (len(suites[name]) + 1)
-    for tbody in page.query_selector_all("table.leaderboard tbody"):
-        rows = tbody.eval_on_selector_all("th.condition", "ths => ths.map(t => t.innerText)")
-        assert rows == ["Clean", "3D Trans.", "Illum.", "Adv. Patch"]
+    expected_rows = {  # a row for each variation the table's spec has
+        "tiny": ["Clean", "3D Trans.", "Adv. Patch"],
+        "mini": ["Clean"],
+        "reported": ["Clean", "3D Trans.", "Illum.", "Adv. Patch"],
+    }
+    for name, table in tables.items():
+        for tbody in page.query_selector_all(f"{table} tbody"):
+            rows = tbody.eval_on_selector_all("th.condition", "ths => ths.map(t => t.innerText)")
+            assert rows == expected_rows[name]
     headings = page.eval_on_selector_all("section.board h2", "hs => hs.map(h => h.innerText)")
     assert headings[:2] == [f"tiny v1 {board_id(TINY)[5:]}", f"mini-smoke v1 {board_id(MINI)[5:]}"]
     assert headings[2] == "The paper's protocol: reported by the paper, not reproduced here"
