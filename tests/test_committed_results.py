@@ -10,12 +10,11 @@ re-committed.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import pytest
 
-from evabench.leaderboard.results import load_specs, result_folders
+from evabench.leaderboard.results import check_result, load_specs, result_folders
 from evabench.verify import verify_run
 from tests.conftest import REPO
 
@@ -26,24 +25,30 @@ SAMPLE = 3
 COMMITTED = sorted(result_folders(LEADERBOARD))
 
 
-def trusted_spec(folder: Path) -> Path:
+def label(folder: Path) -> str:
+    """'<spec name>/<submission name>', as results are filed."""
+    return f"{folder.parent.name}/{folder.name}"
+
+
+@pytest.fixture(scope="module")
+def trusted_specs():
     specs, problems = load_specs([REPO / "benchmark_specs"])
-    assert not problems
-    spec_hash = json.loads((folder / "summary.json").read_text())["spec"]["hash"]
-    return specs[spec_hash].source
+    assert problems == []
+    return specs
 
 
 def test_there_are_committed_results_to_re_run():
-    committed = {f"{f.parent.name}/{f.name}" for f in COMMITTED}
-    assert committed >= {"eva-libero-lite-clean/visuomotor", "eva-libero-lite/visuomotor"}
+    assert {label(f) for f in COMMITTED} >= {"eva-libero-lite-clean/visuomotor", "eva-libero-lite/visuomotor"}
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("folder", COMMITTED, ids=lambda f: f"{f.parent.name}/{f.name}")
-def test_a_committed_result_reproduces(folder: Path):
+@pytest.mark.parametrize("folder", COMMITTED, ids=label)
+def test_a_committed_result_reproduces(folder: Path, trusted_specs):
+    result, problems = check_result(folder, trusted_specs)  # the build's checks, and the trusted spec it ran
+    assert problems == []
     submission = REPO / "submissions" / folder.name
     assert submission.is_dir(), f"{folder}: no submissions/{folder.name}/ to re-run it with"
-    report = verify_run(folder, SAMPLE, spec_path=trusted_spec(folder), submission_path=submission)
+    report = verify_run(folder, SAMPLE, spec_path=result.spec.source, submission_path=submission)
     assert report.problems == []
     assert len(report.rows) == SAMPLE
     disagreeing = [(row["key"], row["same"]) for row in report.rows if not row["agree"]]
