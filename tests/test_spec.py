@@ -48,8 +48,11 @@ def test_lite_specs_keep_to_init_states_the_demonstrations_never_used():
     clean = load_spec(SPECS / "eva-libero-lite-clean.yaml")
     for spec in (lite, clean):
         (suite,) = spec.suites
-        assert suite.name == "libero_object" and suite.tasks == tuple(range(10)) and suite.max_steps == 280
+        assert suite.name == "libero_object" and suite.tasks == tuple(range(10))
         assert not demo_inits & set(suite.init_states)
+    # the clean spec keeps LIBERO's own step limit; the lite protocol trims it to keep a run under three hours
+    assert clean.suite("libero_object").max_steps == 280
+    assert lite.suite("libero_object").max_steps == 200
     assert set(lite.variations) == {"rotation", "illumination", "patch"}
     # a spec without variations runs the clean phase alone
     assert clean.variations == {}
