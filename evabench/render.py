@@ -110,6 +110,13 @@ class SceneRenderer:
 
     def close(self) -> None:
         for renderer in self._renderers.values():
+            # mujoco's Renderer.close frees its MjrContext on whatever GL context is current, deleting that
+            # context's textures and framebuffers by id: closing one renderer while another's context is
+            # current (a worker evicting a scene, a film camera closed mid-run) left the other drawing garbage.
+            # Its own context made current first, the deletes land on the context about to be destroyed.
+            context = getattr(renderer, "_gl_context", None)
+            if context is not None:
+                context.make_current()
             renderer.close()
         self._renderers.clear()
 

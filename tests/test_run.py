@@ -5,6 +5,7 @@ import subprocess
 import sys
 from collections import Counter
 
+import numpy as np
 import pytest
 
 from evabench import records as rec
@@ -169,6 +170,30 @@ def test_the_worst_episode_of_each_search_is_filmed_beside_its_clean_pair(tiny_r
             assert film[role]["reproduced"]
             strip = Image.open(out / film[role]["file"])
             assert strip.height == 128 and strip.width == 128 * 7  # 6 steps: frames at 0..6
+
+
+@pytest.mark.slow
+def test_a_worker_evicting_scenes_gives_the_episodes_of_a_fresh_one():
+    """A camera policy's episodes do not depend on which scenes the worker closed before."""
+    from evabench.work import EpisodeJob, Worker, WorkerConfig
+
+    def job(task):
+        return EpisodeJob(key=f"0-clean/libero_spatial/{task:02d}/-/-/0000", suite="libero_spatial", task=task,
+                          init=0, variation=None, phase="clean", index=0, seed=3, max_steps=4)  # fmt: skip
+
+    config = WorkerConfig(spec_path=TINY, submission_path=REPO / "tests" / "plugins" / "toy_camera")
+    worker = Worker(config)
+    worker.cache_size = 2
+    try:
+        first = worker.run(job(0))
+        worker.run(job(1))
+        worker.run(job(0))
+        worker.run(job(2))  # evicts task 1's scene while task 0's is the one drawn last
+        again = worker.run(job(0))
+    finally:
+        worker.close()
+    assert first.error is None and first.steps == 4
+    assert np.array_equal(first.actions, again.actions)
 
 
 def test_batched_executor_gives_the_unbatched_episodes(tmp_path):

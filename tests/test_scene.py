@@ -246,6 +246,22 @@ def test_images_are_a_function_of_the_sim_state(spatial_scene):
         assert np.array_equal(first[name], again[name])
 
 
+def test_closing_another_renderer_leaves_the_scenes_images_as_they_were(spatial_scene):
+    """mujoco frees a renderer's GL objects on the current context: closing one must not touch another's."""
+    from evabench.render import Camera, SceneRenderer
+
+    scene = spatial_scene
+    scene.reset(4)
+    before = scene.observe().images
+    other = SceneRenderer(scene.model, [Camera("agentview", 128, 128)], antialias=False)
+    other.render(scene.data)
+    scene.observe()  # the scene's GL context is the current one when the other closes
+    other.close()
+    after = scene.observe().images
+    for name in before:
+        assert np.array_equal(before[name], after[name]), name
+
+
 def test_fixtures_are_placed_the_same_way_by_every_scene(spatial_scene, smoke_spec):
     """Fixtures come from a fixed per-task seed, also after the XML reload that adds the light and patch."""
 
