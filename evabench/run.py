@@ -401,10 +401,11 @@ def run_benchmark(
     from evabench.executors import make_executor
     from evabench.spec import load_spec
     from evabench.submission import load_submission
-    from evabench.summary import provenance, summarize
+    from evabench.summary import code_version, provenance, summarize
     from evabench.work import WorkerConfig
 
     started = dt.datetime.now(dt.UTC)
+    code = code_version()  # the code that runs: taken now, not after hours in which the checkout may move on
     spec = load_spec(spec_path)
     submission = load_submission(submission_path)
     selection = Selection.parse(only, spec)
@@ -454,7 +455,7 @@ def run_benchmark(
             display.finish()
     rec.write_sorted(episodes_path, records)
     summary = summarize(
-        records, spec, submission, campaign.logs, provenance(spec, argv or [], started, executor, workers)
+        records, spec, submission, campaign.logs, provenance(spec, argv or [], started, executor, workers, code)
     )
     if frames and campaign.logs:
         from evabench.frames import film_worst

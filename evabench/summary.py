@@ -103,7 +103,10 @@ def records_digest(records: list[dict[str, Any]]) -> str:
     return hashlib.sha256(joined.encode()).hexdigest()
 
 
-def provenance(spec, argv: list[str], started: dt.datetime, executor: str, workers: int) -> dict[str, Any]:
+def provenance(
+    spec, argv: list[str], started: dt.datetime, executor: str, workers: int, git: dict[str, Any]
+) -> dict[str, Any]:
+    """Where and with what a run ran; `git` is `code_version()` taken when the run began."""
     versions = {}
     for name in PACKAGES:
         if name == "torch" and "torch" not in sys.modules:
@@ -114,7 +117,7 @@ def provenance(spec, argv: list[str], started: dt.datetime, executor: str, worke
             versions[name] = None
     return {
         "evabench": __version__,
-        "git": _git(),
+        "git": git,
         "python": platform.python_version(),
         "packages": versions,
         "mujoco_gl": os.environ.get("MUJOCO_GL"),
@@ -127,7 +130,8 @@ def provenance(spec, argv: list[str], started: dt.datetime, executor: str, worke
     }
 
 
-def _git() -> dict[str, Any]:
+def code_version() -> dict[str, Any]:
+    """The checkout's commit and whether it has uncommitted changes (None where it is not a git checkout)."""
     root = Path(__file__).resolve().parents[1]
     try:
         commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=5)

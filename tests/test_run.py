@@ -104,6 +104,16 @@ def test_only_runs_part_of_a_spec(tmp_path):
     assert set(summary["suites"]["libero_spatial"]["variations"]) == {"patch"}
 
 
+def test_provenance_names_the_code_the_run_began_with(tmp_path, monkeypatch):
+    """A run takes hours; the commit checked out when it ends may not be the one that ran."""
+    from evabench import summary as summary_module
+
+    commits = iter(["commit-at-start", "commit-later"])
+    monkeypatch.setattr(summary_module, "code_version", lambda: {"commit": next(commits), "dirty": False})
+    summary = run_benchmark(TINY, GOOD, tmp_path / "part", only="variation=patch", frames=False)
+    assert summary["provenance"]["git"] == {"commit": "commit-at-start", "dirty": False}
+
+
 def test_wilson_interval():
     low, high = rec.wilson(5, 10)
     assert low == pytest.approx(0.2366, abs=1e-3) and high == pytest.approx(0.7634, abs=1e-3)
