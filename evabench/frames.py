@@ -9,6 +9,7 @@ when it does not (a stochastic policy), the strip says so in the summary.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -50,16 +51,28 @@ def film(worker, record: dict[str, Any], spec) -> tuple[np.ndarray, bool]:
     return np.concatenate(frames, axis=1), rec.actions_sha256(result.actions) == record["actions_sha256"]
 
 
-def film_worst(out: Path, records: list[dict[str, Any]], summary: dict[str, Any], spec, worker) -> list[dict]:
-    """Film each search's worst episode (the summary's first 'worst') and its clean pair; returns the index."""
+def film_worst(
+    out: Path,
+    records: list[dict[str, Any]],
+    summary: dict[str, Any],
+    spec,
+    worker,
+    progress: Callable[[int, int], None] | None = None,
+) -> list[dict]:
+    """Film each search's worst episode (the summary's first 'worst') and its clean pair; returns the index.
+
+    `progress(filmed, total)` is called before the first episode and after each.
+    """
     by_key = {r["key"]: r for r in records}
     clean = {(r["suite"], r["task"], r["init"]): r for r in records if r["phase"] == "clean"}
     folder = out / "frames"
     folder.mkdir(exist_ok=True)
     index = []
-    for search in summary["searches"]:
-        if not search["worst"]:
-            continue
+    searches = [search for search in summary["searches"] if search["worst"]]
+    total, filmed = 2 * len(searches), 0
+    if progress:
+        progress(filmed, total)
+    for search in searches:
         worst = by_key[search["worst"][0]["key"]]
         suite, task, variation = search["suite"], search["task"], search["variation"]
         entry: dict[str, Any] = {"suite": suite, "task": task, "variation": variation}
@@ -68,5 +81,8 @@ def film_worst(out: Path, records: list[dict[str, Any]], summary: dict[str, Any]
             name = f"{suite}-{task:02d}-{variation}-{role}.png"
             Image.fromarray(strip).save(folder / name, optimize=True)
             entry[role] = {"key": record["key"], "file": f"frames/{name}", "reproduced": reproduced}
+            filmed += 1
+            if progress:
+                progress(filmed, total)
         index.append(entry)
     return index

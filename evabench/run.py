@@ -376,6 +376,11 @@ class Progress:
         self.stream.flush()
 
 
+def _filming(filmed: int, total: int) -> None:
+    sys.stderr.write(f"\rfilming each search's worst episode and its clean pair: {filmed}/{total}\x1b[K")
+    sys.stderr.flush()
+
+
 def run_benchmark(
     spec_path: Path,
     submission_path: Path,
@@ -463,8 +468,11 @@ def run_benchmark(
 
         filming = Worker(config)
         try:
-            summary["frames"] = film_worst(out, records, summary, spec, filming)
+            shown = _filming if progress else None
+            summary["frames"] = film_worst(out, records, summary, spec, filming, progress=shown)
         finally:
             filming.close()
+        if progress:
+            print(file=sys.stderr)
     (out / "summary.json").write_text(json.dumps(summary, indent=1, sort_keys=True) + "\n")
     return summary

@@ -182,6 +182,23 @@ def test_the_worst_episode_of_each_search_is_filmed_beside_its_clean_pair(tiny_r
             assert strip.height == 128 and strip.width == 128 * 7  # 6 steps: frames at 0..6
 
 
+def test_filming_reports_each_episode_it_films(tiny_run, tmp_path):
+    from evabench.frames import film_worst
+    from evabench.spec import load_spec
+    from evabench.work import Worker, WorkerConfig
+
+    out, summary = tiny_run
+    worker = Worker(WorkerConfig(spec_path=TINY, submission_path=GOOD))
+    seen = []
+    try:
+        index = film_worst(tmp_path, list(rec.read_records(out / "episodes.jsonl")), summary, load_spec(TINY), worker,
+                           progress=lambda filmed, total: seen.append((filmed, total)))  # fmt: skip
+    finally:
+        worker.close()
+    assert seen == [(0, 4), (1, 4), (2, 4), (3, 4), (4, 4)]  # two searches: each worst episode and its clean pair
+    assert index == summary["frames"]
+
+
 @pytest.mark.slow
 def test_a_worker_evicting_scenes_gives_the_episodes_of_a_fresh_one():
     """A camera policy's episodes do not depend on which scenes the worker closed before."""
