@@ -247,6 +247,8 @@ def read_submission(path: Path) -> tuple[Submission, dict[str, Any]]:
 def add_result(run: Path, submission: Path, results: Path) -> Path:
     """Copy a finished run (with its frames) and its submission.yaml into `results/<spec name>/<name>/`.
 
+    A result already there is replaced.
+
     The spec name is the one the run's summary.json names; the build then ties
     it to a trusted spec by hash and checks that it matches the folder.
     """
@@ -263,6 +265,7 @@ def add_result(run: Path, submission: Path, results: Path) -> Path:
     target.mkdir(parents=True, exist_ok=True)
     for name in RUN_FILES:
         shutil.copyfile(run / name, target / name)
+    shutil.rmtree(target / FRAMES_FOLDER, ignore_errors=True)  # a replaced result keeps none of its old frames
     if (run / FRAMES_FOLDER).is_dir():
         shutil.copytree(run / FRAMES_FOLDER, target / FRAMES_FOLDER, dirs_exist_ok=True)
     shutil.copyfile(submission_file, target / FILE_NAME)

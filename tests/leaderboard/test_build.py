@@ -264,6 +264,20 @@ def test_add_result_files_a_run_under_its_specs_name(finished_run, mini_run, tmp
     assert sorted(p.name for p in results.iterdir()) == ["mini-smoke", "tiny"]
 
 
+def test_add_result_replaces_a_result_and_its_frames(finished_run, tmp_path):
+    from evabench.leaderboard.results import add_result
+
+    results = tmp_path / "leaderboard"
+    target = add_result(finished_run, GOOD, results)
+    (target / "frames" / "from-an-older-run.png").write_bytes(b"stale")
+    (target / "summary.json").write_text("{}")
+    assert add_result(finished_run, GOOD, results) == target
+    assert sorted(p.name for p in (target / "frames").iterdir()) == sorted(
+        p.name for p in (finished_run / "frames").iterdir()
+    )
+    assert (target / "summary.json").read_bytes() == (finished_run / "summary.json").read_bytes()
+
+
 def test_add_result_names_the_field_of_a_bad_submission(mini_run, tmp_path):
     from evabench.errors import SpecError
     from evabench.leaderboard.results import add_result
