@@ -83,6 +83,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--submission", type=Path, help="the submission (default: the one the run names)")
     p.set_defaults(handler=cmd_verify)
 
+    p = sub.add_parser("compare", help="the episodes two runs of a spec share: same actions, or which differ")
+    p.add_argument("run_a", type=Path, metavar="RUN_A", help="a run folder")
+    p.add_argument("run_b", type=Path, metavar="RUN_B", help="another run of the same spec (finished or not)")
+    p.set_defaults(handler=cmd_compare)
+
     p = sub.add_parser("add-result", help="verify a finished run and copy it into the leaderboard's results")
     p.add_argument("run", type=Path, metavar="RUN")
     p.add_argument("--submission", type=Path, required=True, help="submissions/<name> folder")
@@ -139,6 +144,14 @@ def cmd_verify(args: argparse.Namespace) -> int:
     report = verify_run(args.run, args.sample, args.seed, args.spec, args.submission)
     print_report(report, args.run)
     return 0 if report.ok else 1
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    from evabench.compare import compare_runs, print_comparison
+
+    result = compare_runs(args.run_a, args.run_b)
+    print_comparison(result, args.run_a, args.run_b)
+    return 0 if result.same else 1
 
 
 def cmd_add_result(args: argparse.Namespace) -> int:
