@@ -267,6 +267,6 @@ def add_result(run: Path, submission: Path, results: Path) -> Path:
         shutil.copyfile(run / name, target / name)
     shutil.rmtree(target / FRAMES_FOLDER, ignore_errors=True)  # a replaced result keeps none of its old frames
     if (run / FRAMES_FOLDER).is_dir():
-        shutil.copytree(run / FRAMES_FOLDER, target / FRAMES_FOLDER, dirs_exist_ok=True)
+        shutil.copytree(run / FRAMES_FOLDER, target / FRAMES_FOLDER)
     shutil.copyfile(submission_file, target / FILE_NAME)
     return target
