@@ -40,7 +40,19 @@ class RenderSettings:
     backend: str = "egl"
     """MUJOCO_GL backend: 'egl' (Mesa or NVIDIA) or 'osmesa'."""
     antialias: bool = True
-    """Multisample anti-aliasing (MuJoCo's offsamples=4); off renders about 30% faster."""
+    """Multisample anti-aliasing (MuJoCo's offsamples=4), as stock LIBERO renders; off renders faster but
+    about 6% of pixels (along edges) differ from LIBERO's own image."""
+
+    @property
+    def stock(self) -> bool:
+        """Whether clean images are LIBERO's own (what VLAs are trained on), within a level on average."""
+        return self.antialias
+
+    def describe(self) -> str:
+        """One line for a reader: the render setting and whether it is LIBERO's stock image."""
+        if self.stock:
+            return "stock LIBERO render (4x multisampling)"
+        return "fast render: no anti-aliasing; edges differ from stock LIBERO images"
 
 
 @dataclass(frozen=True)
