@@ -45,6 +45,11 @@ class Selection:
 
     @classmethod
     def parse(cls, text: str | None, spec: Spec) -> Selection:
+        """The selection `text` names; an error for a key, suite, task or variation the spec does not have.
+
+        Every value named must select something: a task some selected suite has, a
+        suite with some selected task. So a selection never plans zero episodes.
+        """
         if not text:
             return cls()
         parts: dict[str, set[str]] = {"suite": set(), "task": set(), "variation": set()}
@@ -53,18 +58,33 @@ class Selection:
             if not sep or name not in parts:
                 raise UserError(f"--only: expected suite=, task= or variation= (got '{item}')")
             parts[name].add(value)
+        if not any(parts.values()):
+            raise UserError(f"--only {text!r}: names nothing (expected e.g. suite=libero_spatial,variation=patch)")
         known_suites, known_vars = {s.name for s in spec.suites}, set(spec.variations)
-        for value in parts["suite"] - known_suites:
+        for value in sorted(parts["suite"] - known_suites):
             raise UserError(f"--only: suite '{value}' is not in {spec.source.name} ({', '.join(sorted(known_suites))})")
-        for value in parts["variation"] - known_vars:
+        for value in sorted(parts["variation"] - known_vars):
             raise UserError(
-                f"--only: variation '{value}' is not in {spec.source.name} ({', '.join(sorted(known_vars))})"
+                f"--only: variation '{value}' is not in {spec.source.name} "
+                f"({', '.join(sorted(known_vars)) or 'it has none: clean only'})"
             )
         try:
             tasks = frozenset(int(t) for t in parts["task"])
         except ValueError:
             raise UserError("--only: task must be an index") from None
-        return cls(frozenset(parts["suite"]), tasks, frozenset(parts["variation"]))
+        selection = cls(frozenset(parts["suite"]), tasks, frozenset(parts["variation"]))
+        chosen = [s for s in spec.suites if selection.keeps(s.name)]
+        for task in sorted(tasks):
+            if not any(task in s.tasks for s in chosen):
+                has = "; ".join(f"{s.name}: {_indices(s.tasks)}" for s in chosen)
+                raise UserError(f"--only: task {task} is not in {spec.source.name} (tasks: {has})")
+        for suite in chosen:
+            if selection.suites and not any(selection.keeps(suite.name, t) for t in suite.tasks):
+                raise UserError(
+                    f"--only: suite {suite.name} has none of the tasks selected ({_indices(sorted(tasks))}); "
+                    f"its tasks are {_indices(suite.tasks)}"
+                )
+        return selection
 
     def keeps(self, suite: str, task: int | None = None, variation: str | None = None) -> bool:
         return (
@@ -72,6 +92,10 @@ class Selection:
             and (task is None or not self.tasks or task in self.tasks)
             and (variation is None or not self.variations or variation in self.variations)
         )
+
+
+def _indices(values) -> str:
+    return ", ".join(str(v) for v in values)
 
 
 def job_key(phase: str, suite: str, task: int, variation: str | None, generation: int | None, index: int) -> str:
@@ -117,6 +141,13 @@ class Campaign:
                 continue
             out.append(kind)
         return out
+
+    def check_selection(self) -> None:
+        """Refuse a selected variation that none of the selected tasks has (rotation needs a movable object)."""
+        for kind in sorted(self.selection.variations):
+            if not any(kind in self.variations_for(s.name, t) for s, t in self.tasks()):
+                tasks = "; ".join(f"{s.name} task {t}" for s, t in self.tasks())
+                raise UserError(f"--only: variation {kind} applies to none of the tasks selected ({tasks})")
 
     def _rotation_target(self, suite: str, task: int) -> str | None:
         chosen = self.spec.variations["rotation"].object
@@ -414,6 +445,7 @@ def run_benchmark(
     spec = load_spec(spec_path)
     submission = load_submission(submission_path)
     selection = Selection.parse(only, spec)
+    Campaign(spec, selection).check_selection()
     episodes_path = out / "episodes.jsonl"
     manifest = resuming.manifest(spec, submission, only)
     done: dict[str, dict[str, Any]] = {}
