@@ -7,9 +7,11 @@ import sys
 from pathlib import Path
 
 from evabench import __version__
-from evabench.errors import SpecError, UserError
+from evabench.errors import SpecError, UserError, clip
 
 STANDARD_SPEC = Path("benchmark_specs/eva-libero-v1.yaml")
+#: An error line is one line of at most this many characters, whatever the input echoed into it.
+MAX_ERROR_LINE = 1000
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -22,10 +24,10 @@ def main(argv: list[str] | None = None) -> int:
         return args.handler(args) or 0
     except SpecError as exc:
         for line in exc.lines():
-            print(f"error: {line}", file=sys.stderr)
+            print(f"error: {clip(line, MAX_ERROR_LINE)}", file=sys.stderr)
         return exc.exit_code
     except UserError as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        print(f"error: {clip(exc, MAX_ERROR_LINE)}", file=sys.stderr)
         return exc.exit_code
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
@@ -190,7 +192,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
         except SpecError as exc:
             failed += 1
             for line in exc.lines():
-                print(f"error: {line}", file=sys.stderr)
+                print(f"error: {clip(line, MAX_ERROR_LINE)}", file=sys.stderr)
             continue
         n_tasks = sum(len(s.tasks) for s in spec.suites)
         print(

@@ -2,6 +2,34 @@
 
 from __future__ import annotations
 
+import reprlib
+from pathlib import PurePath
+
+#: Longest value an error message echoes before cutting it with an ellipsis.
+ECHO_LIMIT = 60
+
+_repr = reprlib.Repr()
+_repr.maxstring = _repr.maxother = _repr.maxlong = ECHO_LIMIT
+_repr.maxlevel = 2
+
+
+def clip(value: object, limit: int = ECHO_LIMIT) -> str:
+    """A value as it may appear in an error: one line, at most about `limit` characters.
+
+    Strings, paths and exceptions are shown as text, other values by a bounded repr (a huge or deeply
+    nested value is never expanded), control characters escaped; a longer text is
+    cut and marked with an ellipsis and its length.
+    """
+    if isinstance(value, int) and value.bit_length() > 4 * limit:
+        text = f"an integer of about {int(value.bit_length() * 0.30103) + 1} digits"
+    else:
+        text = str(value) if isinstance(value, str | BaseException | PurePath) else _repr.repr(value)
+    if not text.isprintable():
+        text = "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
+    if len(text) <= limit:
+        return text
+    return f"{text[: limit - 3]}... ({len(text)} characters)"
+
 
 class UserError(Exception):
     """A mistake in the user's input: printed without a traceback."""

@@ -17,8 +17,8 @@ from pathlib import Path
 from typing import Any
 
 from evabench import suites as libero_suites
-from evabench.errors import SpecError
-from evabench.validation import did_you_mean, field_path, load_document
+from evabench.errors import SpecError, clip
+from evabench.validation import did_you_mean, field_path, load_document, non_finite_numbers, path_inside
 from evabench.variations import PARAMETERS
 
 #: OpenGL clamps a spotlight's exponent to this, which bounds how narrow a light can be.
@@ -228,6 +228,7 @@ class _Builder:
 
     def build(self, source: Path) -> Spec:
         raw = self.raw
+        self.problems += non_finite_numbers(raw)  # the schema refuses them too; a run would die on one later
         suites = tuple(self.suite(name, body) for name, body in raw["suites"].items())
         suites = tuple(s for s in suites if s is not None)
         variations = {kind: self.variation(kind, body, suites) for kind, body in raw["variations"].items()}
@@ -308,8 +309,15 @@ class _Builder:
                 )
             return settings
         image_ref = options.pop("image")
-        image = (self.root / image_ref).resolve()
-        self.check_image(image, image_ref, options["sha256"], where)
+        image = path_inside(self.root, image_ref)
+        if image is None:
+            self.problem(
+                [*where, "image"],
+                f"must be a file inside the spec's folder {self.root}, symlinks resolved (got '{clip(image_ref)}')",
+            )
+            image = self.root / image_ref
+        else:
+            self.check_image(image, image_ref, options["sha256"], where)
         return PatchSettings(params=params, image=image, image_ref=image_ref, **options)
 
     def check_rotation_object(self, name: str, suites: tuple[SuiteSettings, ...], where: list[Any]) -> None:
@@ -319,18 +327,23 @@ class _Builder:
                 if name not in info.objects:
                     self.problem(
                         where,
-                        f"'{name}' is not a movable object of {s.name} task {t}"
+                        f"'{clip(name)}' is not a movable object of {s.name} task {t}"
                         f"{did_you_mean(name, info.objects)} (objects: {', '.join(info.objects)})",
                     )
                     return
 
     def check_image(self, image: Path, ref: str, sha256: str, where: list[Any]) -> None:
         if not image.is_file():
-            self.problem([*where, "image"], f"file not found: {ref} (looked in {image.parent})")
+            self.problem([*where, "image"], f"file not found: {clip(ref)} (looked in {image.parent})")
             return
-        digest = hashlib.sha256(image.read_bytes()).hexdigest()
+        try:
+            with image.open("rb") as f:
+                digest = hashlib.file_digest(f, "sha256").hexdigest()
+        except OSError as exc:
+            self.problem([*where, "image"], f"cannot read {clip(ref)}: {clip(exc.strerror or exc)}")
+            return
         if digest != sha256:
-            self.problem([*where, "sha256"], f"does not match {ref} (the file's sha256 is {digest})")
+            self.problem([*where, "sha256"], f"does not match {clip(ref)} (the file's sha256 is {digest})")
             return
         from PIL import Image
 
@@ -338,7 +351,7 @@ class _Builder:
             with Image.open(image) as img:
                 img.verify()
         except Exception as exc:  # Pillow raises many types for a bad file
-            self.problem([*where, "image"], f"not a readable image: {ref} ({exc})")
+            self.problem([*where, "image"], f"not a readable image: {clip(ref)} ({clip(exc, 120)})")
 
     def protocol(self, body: dict[str, Any], suites: tuple[SuiteSettings, ...]) -> Protocol:
         where = ["protocol"]

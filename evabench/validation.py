@@ -10,6 +10,7 @@ from __future__ import annotations
 import difflib
 import functools
 import json
+import math
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -17,7 +18,7 @@ from typing import Any
 import jsonschema
 import yaml
 
-from evabench.errors import SpecError
+from evabench.errors import SpecError, clip
 
 
 @functools.cache
@@ -26,21 +27,110 @@ def load_schema(name: str) -> dict[str, Any]:
     return json.loads(text)
 
 
+#: Largest YAML document read (a spec or a submission is a few KiB).
+MAX_BYTES = 256 * 1024
+#: Deepest nesting of mappings and lists (a spec needs 5).
+MAX_DEPTH = 32
+#: Longest integer literal (a seed has 10 digits).
+MAX_INT_DIGITS = 40
+
+_STR = "tag:yaml.org,2002:str"
+_INT = "tag:yaml.org,2002:int"
+
+
+class _Refused(Exception):
+    """A document the strict loader refuses, at a field path."""
+
+    def __init__(self, parts: list[Any], message: str):
+        super().__init__(message)
+        self.parts, self.message = parts, message
+
+
+def _at(mark: Any) -> str:
+    return f" (line {mark.line + 1}, column {mark.column + 1})" if mark is not None else ""
+
+
+class _StrictLoader(yaml.SafeLoader):
+    """The safe loader, refusing what no spec needs and what could make loading or reporting blow up:
+    anchors and aliases (an alias bomb expands to gigabytes), nesting deeper than MAX_DEPTH (Python's
+    recursion limit), duplicate keys (the last would silently win), keys that are not strings, and
+    integers longer than MAX_INT_DIGITS digits. Each refusal names the field path and the line."""
+
+    def __init__(self, stream: str):
+        super().__init__(stream)
+        self.parts: list[Any] = []
+        self.depth = 0
+
+    def refuse(self, message: str, extra: list[Any] = ()) -> None:
+        raise _Refused([*self.parts, *extra], message)
+
+    def compose_node(self, parent: Any, index: Any) -> Any:
+        event = self.peek_event()
+        part = index.value if isinstance(index, yaml.Node) else index
+        if part is not None:
+            self.parts.append(part)
+        if isinstance(event, yaml.AliasEvent) or event.anchor is not None:
+            self.refuse(f"YAML anchors and aliases (&, *) are not allowed{_at(event.start_mark)}")
+        container = isinstance(event, yaml.SequenceStartEvent | yaml.MappingStartEvent)
+        if container and self.depth >= MAX_DEPTH:
+            self.refuse(f"nested deeper than {MAX_DEPTH} levels{_at(event.start_mark)}")
+        self.depth += container
+        node = super().compose_node(parent, index)
+        self.depth -= container
+        if node.tag == _INT and len(node.value) > MAX_INT_DIGITS:
+            self.refuse(f"an integer of {len(node.value)} digits is too long{_at(node.start_mark)}")
+        if part is not None:
+            self.parts.pop()
+        return node
+
+    def compose_mapping_node(self, anchor: Any) -> Any:
+        node = super().compose_mapping_node(anchor)
+        first_line: dict[str, int] = {}
+        for key, _ in node.value:
+            if not isinstance(key, yaml.ScalarNode):
+                kind = "list" if isinstance(key, yaml.SequenceNode) else "mapping"
+                self.refuse(f"a key must be a string, not a {kind}{_at(key.start_mark)}")
+            if key.tag != _STR:
+                self.refuse(f"a key must be a string; quote it{_at(key.start_mark)}", [key.value])
+            if key.value in first_line:
+                where = f" (line {key.start_mark.line + 1}; first at line {first_line[key.value]})"
+                self.refuse(f"duplicate key{where}", [key.value])
+            first_line[key.value] = key.start_mark.line + 1
+        return node
+
+    def construct_object(self, node: Any, deep: bool = False) -> Any:
+        try:
+            return super().construct_object(node, deep)
+        except (ValueError, OverflowError) as exc:  # e.g. a timestamp with month 13
+            raise yaml.constructor.ConstructorError(None, None, f"{clip(node.value)}: {exc}", node.start_mark) from None
+
+
 def load_yaml(path: Path) -> Any:
-    """Read a YAML file with the safe loader; unreadable or malformed files are SpecErrors."""
+    """Read a YAML file with a strict safe loader; unreadable, oversized or malformed files are SpecErrors."""
+    source = str(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        with path.open("rb") as f:
+            data = f.read(MAX_BYTES + 1)
     except FileNotFoundError:
-        raise SpecError(str(path), [("", "file not found")]) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise SpecError(str(path), [("", f"cannot read: {exc}")]) from None
+        raise SpecError(source, [("", "file not found")]) from None
+    except OSError as exc:
+        raise SpecError(source, [("", f"cannot read: {clip(exc.strerror or exc)}")]) from None
+    if len(data) > MAX_BYTES:
+        raise SpecError(source, [("", f"larger than {MAX_BYTES // 1024} KiB; a spec or submission is a few KiB")])
     try:
-        return yaml.safe_load(text)
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise SpecError(source, [("", f"not UTF-8 text (byte {exc.start})")]) from None
+    try:
+        return yaml.load(text, Loader=_StrictLoader)  # noqa: S506 (a SafeLoader)
+    except _Refused as exc:
+        raise SpecError(source, [(field_path(exc.parts), exc.message)]) from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        problem = getattr(exc, "problem", None) or str(exc)
-        raise SpecError(str(path), [("", f"not valid YAML{where}: {problem}")]) from None
+        problem = getattr(exc, "problem", None) or str(exc).split("\n")[0]
+        raise SpecError(source, [("", f"not valid YAML{_at(mark)}: {clip(problem, 120)}")]) from None
+    except RecursionError:  # a safety net: the loader bounds the depth
+        raise SpecError(source, [("", "not valid YAML: nested too deeply")]) from None
 
 
 def load_document(path: Path, schema: str) -> dict[str, Any]:
@@ -55,10 +145,33 @@ def load_document(path: Path, schema: str) -> dict[str, Any]:
 
 
 def field_path(parts: Any) -> str:
+    """'a.b[0].c' from ('a', 'b', 0, 'c'); a long key is clipped, and a deep path keeps its ends."""
+    parts = list(parts)
     out = ""
-    for part in parts:
-        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
+    for i, part in enumerate(parts):
+        if len(parts) > 12 and 6 <= i < len(parts) - 3:
+            out += f"...({len(parts) - 9} more)" if i == 6 else ""
+            continue
+        out += f"[{part}]" if isinstance(part, int) else (f".{clip(part, 40)}" if out else clip(part, 40))
     return out
+
+
+def path_inside(folder: Path, ref: str) -> Path | None:
+    """`ref` (relative to `folder`, or absolute) with its symlinks resolved, or None where it leaves `folder`."""
+    try:
+        root = folder.resolve()
+        target = (root / ref).resolve()
+    except (OSError, ValueError, RuntimeError):  # a NUL byte, a symlink loop
+        return None
+    return target if target.is_relative_to(root) else None
+
+
+def non_finite_numbers(value: Any, parts: tuple[Any, ...] = ()) -> list[tuple[str, str]]:
+    """(field path, message) for every .inf or .nan in a loaded document."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return [(field_path(parts), f"must be a finite number (got {value})")]
+    items = value.items() if isinstance(value, dict) else enumerate(value) if isinstance(value, list) else ()
+    return [problem for key, item in items for problem in non_finite_numbers(item, (*parts, key))]
 
 
 def did_you_mean(word: str, choices: Any) -> str:
@@ -66,9 +179,26 @@ def did_you_mean(word: str, choices: Any) -> str:
     return f"; did you mean '{close[0]}'?" if close else ""
 
 
+def _finite_number(checker: Any, instance: Any) -> bool:
+    if isinstance(instance, bool) or not isinstance(instance, int | float):
+        return False
+    return isinstance(instance, int) or math.isfinite(instance)
+
+
+#: Draft 2020-12 where a number is finite: YAML's .inf and .nan (and JSON's Infinity, NaN) are not numbers.
+_Validator = jsonschema.validators.extend(
+    jsonschema.Draft202012Validator,
+    type_checker=jsonschema.Draft202012Validator.TYPE_CHECKER.redefine("number", _finite_number),
+)
+
+
+def _non_finite(value: Any) -> bool:
+    return isinstance(value, float) and not math.isfinite(value)
+
+
 def schema_problems(document: Any, schema: dict[str, Any]) -> list[tuple[str, str]]:
     """Every schema violation, as (field path, message), sorted by path."""
-    validator = jsonschema.Draft202012Validator(schema)
+    validator = _Validator(schema)
     problems: set[tuple[str, str]] = set()
     for error in validator.iter_errors(document):
         problems.update(_describe(error))
@@ -77,14 +207,14 @@ def schema_problems(document: Any, schema: dict[str, Any]) -> list[tuple[str, st
 
 def _got(value: Any) -> str:
     if isinstance(value, str):
-        return f"'{value}'"
+        return f"'{clip(value)}'"
     if isinstance(value, dict):
         return "a mapping"
     if isinstance(value, list):
         return "a list"
     if value is None:
         return "nothing"
-    return repr(value)
+    return clip(value)
 
 
 _TYPE_NAMES = {
@@ -97,11 +227,20 @@ _TYPE_NAMES = {
 }
 
 
+def _listed(value: Any) -> list[Any]:
+    return value if isinstance(value, list) else [value]
+
+
 def _describe(error: jsonschema.ValidationError) -> list[tuple[str, str]]:
     path = field_path(error.absolute_path)
     schema = error.schema if isinstance(error.schema, dict) else {}
     kind, value, got = error.validator, error.validator_value, _got(error.instance)
-    if "x-error" in schema and kind not in ("required", "additionalProperties"):
+    if _non_finite(error.instance):
+        if kind in ("minimum", "maximum", "exclusiveMinimum", "exclusiveMaximum") and "type" in schema:
+            return []  # the type error says it: one line for the field
+        if kind == "type" and "number" in _listed(value):
+            return [(path, f"must be a finite number (got {got})")]
+    if "x-error" in schema and kind not in ("required", "additionalProperties", "maxLength", "maxItems"):
         return [(path, f"{schema['x-error']} (got {got})")]
     if kind == "additionalProperties":
         allowed = list(schema.get("properties", {}))
@@ -115,7 +254,7 @@ def _describe(error: jsonschema.ValidationError) -> list[tuple[str, str]]:
         missing = [k for k in value if k not in error.instance]
         return [(field_path([*error.absolute_path, k]), "is required") for k in missing]
     messages = {
-        "type": lambda: f"must be {_TYPE_NAMES.get(value, value)} (got {got})",
+        "type": lambda: f"must be {' or '.join(_TYPE_NAMES.get(t, t) for t in _listed(value))} (got {got})",
         "minimum": lambda: f"must be >= {value} (got {got})",
         "maximum": lambda: f"must be <= {value} (got {got})",
         "exclusiveMinimum": lambda: f"must be > {value} (got {got})",
@@ -129,7 +268,10 @@ def _describe(error: jsonschema.ValidationError) -> list[tuple[str, str]]:
         "minProperties": lambda: f"must have at least {value} entry(ies)",
         "uniqueItems": lambda: "must not repeat an item",
         "minLength": lambda: "must not be empty",
+        "maxLength": lambda: f"must be at most {value} characters (got {len(error.instance)})",
+        "maxItems": lambda: f"must have at most {value} item(s) (got {len(error.instance)})",
+        "maxProperties": lambda: f"must have at most {value} entry(ies) (got {len(error.instance)})",
     }
     if kind in messages:
         return [(path, messages[kind]())]
-    return [(path, error.message)]
+    return [(path, f"does not satisfy the schema's '{kind}' rule (got {got})")]

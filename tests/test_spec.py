@@ -1,7 +1,9 @@
+import math
 import subprocess
 import sys
 
 import pytest
+import yaml
 
 from evabench.errors import SpecError
 from evabench.spec import load_spec
@@ -182,3 +184,86 @@ def test_cli_validate_exit_codes(spec_writer):
     assert failed.returncode == 2
     assert "smoke.yaml: variations.illumination.params.sigma.low: must be > 0 (got -0.1)" in failed.stderr
     assert "Traceback" not in failed.stderr
+
+
+@pytest.mark.parametrize(
+    "field",
+    [
+        "variations.illumination.params.sigma.high",
+        "variations.illumination.height",
+        "variations.rotation.clearance",
+        "variations.patch.size",
+        "protocol.optimized.sigma0",
+        "protocol.optimized.mu0",
+        "protocol.early_stopping.min_delta",
+        "protocol.objective.failure_weight",
+        "protocol.ablations.scale_ratios[1]",
+    ],
+)
+@pytest.mark.parametrize("bad", [math.inf, -math.inf, math.nan])
+def test_every_number_must_be_finite(spec_writer, field, bad):
+    def edit(raw):
+        *parents, last = field.replace("[1]", ".1").split(".")
+        target = raw
+        for part in parents:
+            target = target[part]
+        target[int(last) if last.isdigit() else last] = bad
+
+    expected = "must be a finite number"
+    if field.endswith("failure_weight"):
+        expected = "must be 'auto' or a finite number > 0"
+    assert one_problem(spec_writer, edit) == f"smoke.yaml: {field}: {expected} (got {bad})"
+
+
+def test_the_builder_refuses_non_finite_numbers_too(tmp_path):
+    """Past the schema (a mapping built in code): the builder names every non-finite number."""
+    from evabench.spec import _Builder
+
+    raw = yaml.safe_load(SMOKE.read_text())
+    raw["variations"]["illumination"]["params"]["sigma"]["high"] = math.inf
+    raw["protocol"]["optimized"]["mu0"] = math.nan
+    builder = _Builder(raw, SMOKE.parent)
+    builder.build(SMOKE)
+    assert ("variations.illumination.params.sigma.high", "must be a finite number (got inf)") in builder.problems
+    assert ("protocol.optimized.mu0", "must be a finite number (got nan)") in builder.problems
+
+
+def test_yaml_anchors_deep_nesting_and_duplicate_keys_are_refused_with_their_field(tmp_path):
+    text = SMOKE.read_text()
+    cases = {
+        "alias": (text.replace("seed: 20261214", "seed: &s 20261214\nversion_again: *s"),
+                  "alias.yaml: seed: YAML anchors and aliases (&, *) are not allowed (line 5, column 7)"),
+        "deep": (text.replace("seed: 20261214", "seed: " + "[" * 1000 + "]" * 1000),
+                 "deep.yaml: seed[0][0][0][0][0]...(23 more)[0][0][0]: nested deeper than 32 levels "
+                 "(line 5, column 38)"),
+        "dup": (text.replace("    population: 4\n", "    population: 4\n    population: 40\n"),
+                "dup.yaml: protocol.optimized.population: duplicate key (line 56; first at line 55)"),
+        "intkey": (text.replace("  clean: {enabled: true}", "  clean: {enabled: true}\n  7: x"),
+                   "intkey.yaml: protocol.7: a key must be a string; quote it (line 52, column 3)"),
+        "bigint": (text.replace("seed: 20261214", "seed: " + "9" * 5000),
+                   "bigint.yaml: seed: an integer of 5000 digits is too long (line 5, column 7)"),
+        "huge": (text + "#" * (1 << 20), "huge.yaml: larger than 256 KiB; a spec or submission is a few KiB"),
+    }  # fmt: skip
+    for name, (bad, expected) in cases.items():
+        path = tmp_path / f"{name}.yaml"
+        path.write_text(bad)
+        assert problems(path) == [expected]
+
+
+def test_patch_image_must_stay_inside_the_spec_folder(spec_writer, tmp_path):
+    (tmp_path / "inside").mkdir()
+    (tmp_path / "inside" / "link.png").symlink_to(SPECS / "patches" / "qr.png")
+    for ref in ("../benchmark_specs/patches/qr.png", str(SPECS / "patches" / "qr.png"), "inside/link.png"):
+        line = one_problem(spec_writer, lambda raw, ref=ref: raw["variations"]["patch"].update(image=ref))
+        assert line == (
+            f"smoke.yaml: variations.patch.image: must be a file inside the spec's folder {tmp_path.resolve()}, "
+            f"symlinks resolved (got '{ref}')"
+        )
+
+
+def test_an_echoed_value_is_clipped(spec_writer):
+    line = one_problem(spec_writer, lambda raw: raw["render"].update(backend="x" * 100_000))
+    clipped = "x" * 57 + "... (100000 characters)"
+    assert line == f"smoke.yaml: render.backend: must be one of egl, osmesa (got '{clipped}')"
+    line = one_problem(spec_writer, lambda raw: raw["variations"]["rotation"].update(object="o" * 100_000))
+    assert line == "smoke.yaml: variations.rotation.object: must be at most 100 characters (got 100000)"
