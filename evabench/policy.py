@@ -29,7 +29,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from evabench.errors import UserError
+from evabench.errors import UserError, clip
 from evabench.render import Camera
 from evabench.scene import Observation
 
@@ -95,21 +95,51 @@ class PolicyLoadError(UserError):
 def load_policy(entry: str, kwargs: Mapping[str, Any] | None = None, *, base: Path | None = None) -> LoadedPolicy:
     """Load a policy from an entry-point name, 'package.module:Class' or 'path/to/file.py:Class'.
 
-    Relative file paths are taken from `base` (the submission's folder).
+    Relative file paths are taken from `base` (the submission's folder), and the file must lie inside it.
     """
     kwargs = dict(kwargs or {})
     tried: list[str] = []
     factory, how = _find(entry, base, tried)
+    shown = clip(entry, 100)
     try:
         policy = factory(**kwargs)
     except Exception as exc:
-        raise PolicyLoadError(f"policy '{entry}' ({how}) failed to start: {type(exc).__name__}: {exc}") from exc
+        raise PolicyLoadError(
+            f"policy '{shown}' ({how}) failed to start: {type(exc).__name__}: {clip(exc, 200)}"
+        ) from exc
     missing = [name for name in ("interface", "reset", "act") if not hasattr(policy, name)]
     if missing:
-        raise PolicyLoadError(f"policy '{entry}' ({how}) lacks {', '.join(missing)}; see evabench.policy.Policy")
+        raise PolicyLoadError(f"policy '{shown}' ({how}) lacks {', '.join(missing)}; see evabench.policy.Policy")
     if not isinstance(policy.interface, PolicyInterface):
-        raise PolicyLoadError(f"policy '{entry}': interface must be an evabench.policy.PolicyInterface")
+        raise PolicyLoadError(f"policy '{shown}': interface must be an evabench.policy.PolicyInterface")
     return LoadedPolicy(policy=policy, entry=entry, how=how, kwargs=kwargs)
+
+
+def entry_file(entry: str, base: Path | None) -> Path | None:
+    """The Python file a 'path/to/file.py:Class' entry names, or None for an entry point or a module.
+
+    A relative path is taken from `base`; with a `base`, the file must lie inside it once symlinks are
+    resolved (a submission carries its own code). Raises PolicyLoadError for a file that is outside,
+    missing or not Python.
+    """
+    module_part, sep, _ = entry.rpartition(":")
+    if not sep or not (module_part.endswith(".py") or "/" in module_part):
+        return None
+    shown = clip(module_part, 100)
+    path = Path(module_part)
+    if base is not None:
+        from evabench.validation import path_inside
+
+        path = path_inside(base, module_part)
+        if path is None:
+            raise PolicyLoadError(
+                f"policy file {shown} is outside the submission folder {base} (symlinks resolved); keep it inside"
+            )
+    if path.suffix != ".py":
+        raise PolicyLoadError(f"policy file {shown} is not a Python file (.py)")
+    if not path.is_file():
+        raise PolicyLoadError(f"policy file not found: {clip(str(path), 100)} (from '{clip(entry, 100)}')")
+    return path
 
 
 def _find(entry: str, base: Path | None, tried: list[str]) -> tuple[Any, str]:
@@ -123,41 +153,44 @@ def _find(entry: str, base: Path | None, tried: list[str]) -> tuple[Any, str]:
                     return point.load(), "entry point"
                 except Exception as exc:
                     raise PolicyLoadError(
-                        f"entry point '{entry}' ({point.value}) failed to import: {type(exc).__name__}: {exc}"
+                        f"entry point '{entry}' ({point.value}) failed to import: {type(exc).__name__}: "
+                        f"{clip(exc, 200)}"
                     ) from exc
         known = f"installed: {', '.join(names)}" if names else "none installed"
         raise PolicyLoadError(
-            f"no policy '{entry}': not an entry point in group '{ENTRY_POINT_GROUP}' ({known}); "
+            f"no policy '{clip(entry)}': not an entry point in group '{ENTRY_POINT_GROUP}' ({known}); "
             "use 'package.module:Class' or 'path/to/file.py:Class'"
         )
-    if module_part.endswith(".py") or "/" in module_part:
-        path = Path(module_part)
-        if not path.is_absolute() and base is not None:
-            path = base / path
-        if not path.is_file():
-            raise PolicyLoadError(f"policy file not found: {path} (from '{entry}')")
+    path = entry_file(entry, base)
+    if path is not None:
         name = f"evabench_plugin_{abs(hash(str(path.resolve())))}"
         spec = importlib.util.spec_from_file_location(name, path)
+        if spec is None or spec.loader is None:
+            raise PolicyLoadError(f"policy file {path} cannot be imported as a Python module")
         module = importlib.util.module_from_spec(spec)
         sys.modules[name] = module
         try:
             spec.loader.exec_module(module)
-        except Exception as exc:
+        except (Exception, SystemExit) as exc:  # a plugin's own error, or its sys.exit(), is its failure to load
             del sys.modules[name]
-            raise PolicyLoadError(f"policy file {path} failed to import: {type(exc).__name__}: {exc}") from exc
+            raise PolicyLoadError(
+                f"policy file {path} failed to import: {type(exc).__name__}: {clip(exc, 200)}"
+            ) from exc
         how = "file"
     else:
         try:
             module = importlib.import_module(module_part)
         except Exception as exc:
-            raise PolicyLoadError(f"cannot import module '{module_part}': {type(exc).__name__}: {exc}") from exc
+            raise PolicyLoadError(
+                f"cannot import module '{clip(module_part, 100)}': {type(exc).__name__}: {clip(exc, 200)}"
+            ) from exc
         how = "module"
     try:
         return getattr(module, attr), how
     except AttributeError:
         public = sorted(n for n in vars(module) if not n.startswith("_") and isinstance(getattr(module, n), type))
         raise PolicyLoadError(
-            f"'{module_part}' has no '{attr}' (classes there: {', '.join(public) or 'none'})"
+            f"'{clip(module_part, 100)}' has no '{clip(attr)}' (classes there: {', '.join(public) or 'none'})"
         ) from None
 
 

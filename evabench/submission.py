@@ -12,10 +12,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from evabench.errors import SpecError
-from evabench.policy import LoadedPolicy, PolicyLoadError, load_policy
+from evabench.errors import SpecError, clip
+from evabench.policy import LoadedPolicy, PolicyLoadError, entry_file, load_policy
 from evabench.render import Camera
-from evabench.validation import load_document
+from evabench.validation import load_document, non_finite_numbers, path_inside
 
 FILE_NAME = "submission.yaml"
 
@@ -55,7 +55,10 @@ class Submission:
             key: str(self.folder / value) if isinstance(value, str) and value in declared else value
             for key, value in self.kwargs.items()
         }
-        loaded = load_policy(self.entry, kwargs, base=self.folder)
+        try:
+            loaded = load_policy(self.entry, kwargs, base=self.folder)
+        except PolicyLoadError as exc:
+            raise PolicyLoadError(f"{self.path}: policy.entry: {exc}") from exc
         interface = loaded.policy.interface
         problems = []
         if tuple(interface.cameras) != self.cameras:
@@ -84,17 +87,34 @@ def load_submission(folder: str | Path) -> Submission:
     folder = path.parent
     raw = load_document(path, "submission.schema.json")
     source = str(path)
-    problems = []
+    problems = non_finite_numbers(raw)  # policy.kwargs is free-form: the schema does not see inside it
+    try:
+        entry_file(raw["policy"]["entry"], folder)
+    except PolicyLoadError as exc:
+        problems.append(("policy.entry", str(exc)))
     for i, item in enumerate(raw.get("weights", [])):
-        file = folder / item["path"]
-        if not file.is_file():
-            problems.append((f"weights[{i}].path", f"file not found: {item['path']}"))
+        shown = clip(item["path"])
+        file = path_inside(folder, item["path"])
+        if file is None:
+            problems.append(
+                (
+                    f"weights[{i}].path",
+                    f"must be a file inside the submission folder, symlinks resolved (got '{shown}')",
+                )
+            )
             continue
-        digest = _sha256(file)
+        if not file.is_file():
+            problems.append((f"weights[{i}].path", f"file not found: {shown}"))
+            continue
+        try:
+            digest = _sha256(file)
+        except OSError as exc:
+            problems.append((f"weights[{i}].path", f"cannot read {shown}: {clip(exc.strerror or exc)}"))
+            continue
         if digest != item["sha256"]:
-            problems.append((f"weights[{i}].sha256", f"does not match {item['path']} (the file's sha256 is {digest})"))
+            problems.append((f"weights[{i}].sha256", f"does not match {shown} (the file's sha256 is {digest})"))
     if raw["name"] != folder.name and folder.name != "":
-        problems.append(("name", f"must match its folder name '{folder.name}' (got '{raw['name']}')"))
+        problems.append(("name", f"must match its folder name '{clip(folder.name)}' (got '{clip(raw['name'])}')"))
     if problems:
         raise SpecError(source, problems)
     return from_mapping(raw, folder)

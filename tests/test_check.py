@@ -49,7 +49,7 @@ def submission_for(tmp_path):
         folder = tmp_path / "sub"
         folder.mkdir(exist_ok=True)
         text = (SUBMISSIONS / "good" / "submission.yaml").read_text()
-        text = text.replace("../../faulty.py:GoodPolicy", entry).replace("kwargs: {gain: 4.0}", "kwargs: {}")
+        text = text.replace("tests.plugins.faulty:GoodPolicy", entry).replace("kwargs: {gain: 4.0}", "kwargs: {}")
         (folder / "submission.yaml").write_text(text.replace("name: good", "name: sub"))
         return load_submission(folder)
 

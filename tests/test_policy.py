@@ -1,3 +1,4 @@
+import re
 import subprocess
 import sys
 
@@ -18,9 +19,24 @@ def test_load_from_module_string():
 
 
 def test_load_from_file_path_relative_to_the_submission():
-    loaded = load_policy("../faulty.py:ChunkPolicy", base=PLUGINS / "submissions")
+    loaded = load_policy("faulty.py:ChunkPolicy", base=PLUGINS)
     assert loaded.how == "file"
     assert loaded.policy.interface.execute_steps == 2
+
+
+def test_a_policy_file_must_be_python_and_inside_the_submission(tmp_path):
+    (tmp_path / "weights.bin").write_bytes(b"\x00\x01")
+    (tmp_path / "link.py").symlink_to(PLUGINS / "faulty.py")
+    refused = {
+        "../faulty.py:ChunkPolicy": "policy file ../faulty.py is outside the submission folder",
+        f"{PLUGINS / 'faulty.py'}:ChunkPolicy": "faulty.py is outside the submission folder",
+        "./link.py:ChunkPolicy": "policy file ./link.py is outside the submission folder",
+        "./weights.bin:Cls": "policy file ./weights.bin is not a Python file (.py)",
+    }
+    for entry, message in refused.items():
+        base = PLUGINS / "submissions" if entry.startswith("../") else tmp_path
+        with pytest.raises(PolicyLoadError, match=re.escape(message)):
+            load_policy(entry, base=base)
 
 
 def test_load_from_an_installed_entry_point(tmp_path):

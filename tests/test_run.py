@@ -132,7 +132,7 @@ def test_a_dying_worker_is_replaced_and_nothing_is_recorded_twice(tmp_path):
     sub = tmp_path / "dying"
     sub.mkdir()
     text = (GOOD / "submission.yaml").read_text().replace("name: good", "name: dying")
-    text = text.replace("../../faulty.py:GoodPolicy", "tests.plugins.faulty:DyingPolicy")
+    text = text.replace("tests.plugins.faulty:GoodPolicy", "tests.plugins.faulty:DyingPolicy")
     text = text.replace("kwargs: {gain: 4.0}", f"kwargs: {{marker: '{tmp_path / 'marker'}'}}")
     (sub / "submission.yaml").write_text(text)
     run_benchmark(TINY, sub, tmp_path / "run", workers=2, only="variation=patch")

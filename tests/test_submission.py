@@ -85,3 +85,56 @@ def test_name_must_match_the_folder(submission_copy):
 def test_declared_observations_must_match_the_policy():
     with pytest.raises(PolicyLoadError, match="privileged: submission.yaml says true, the policy says false"):
         load_submission(SUBMISSIONS / "liar").load_policy()
+
+
+def test_a_policy_file_must_be_python_and_inside_the_folder(submission_copy, tmp_path):
+    folder = submission_copy()
+    (folder / "weights.bin").write_bytes(b"\x00\x01")
+    (tmp_path / "outside.py").write_text("class Cls: pass\n")
+    (folder / "link.py").symlink_to(tmp_path / "outside.py")
+    refused = {
+        "./weights.bin:Cls": "policy file ./weights.bin is not a Python file (.py)",
+        "../../outside.py:Cls": "policy file ../../outside.py is outside the submission folder",
+        f"{tmp_path / 'outside.py'}:Cls": f"policy file {tmp_path / 'outside.py'} is outside the submission folder",
+        "link.py:Cls": "policy file link.py is outside the submission folder",
+    }
+    for entry, message in refused.items():
+        raw = yaml.safe_load((folder / "submission.yaml").read_text())
+        raw["policy"]["entry"] = entry
+        (folder / "submission.yaml").write_text(yaml.safe_dump(raw))
+        (line,) = errors(folder)
+        assert line.startswith(f"submission.yaml: policy.entry: {message}"), line
+
+
+def test_weights_must_be_inside_the_folder(submission_copy, tmp_path):
+    (tmp_path / "w.bin").write_bytes(b"weights")
+    digest = hashlib.sha256(b"weights").hexdigest()
+    folder = submission_copy(lambda raw: raw.update(weights=[{"path": "../../w.bin", "sha256": digest}]))
+    assert errors(folder) == [
+        "submission.yaml: weights[0].path: must be a file inside the submission folder, symlinks resolved "
+        "(got '../../w.bin')"
+    ]
+
+
+def test_long_text_and_non_finite_kwargs_are_refused_without_echoing_them(submission_copy):
+    def edit(raw):
+        raw["display_name"] = "A" * 100_000
+        raw["notes"] = "n" * 3000
+
+    assert errors(submission_copy(edit)) == [
+        "submission.yaml: display_name: must be at most 80 characters (got 100000)",
+        "submission.yaml: notes: must be at most 2000 characters (got 3000)",
+    ]
+    folder = submission_copy(lambda raw: raw["policy"]["kwargs"].update(gain=float("inf")))
+    assert errors(folder) == ["submission.yaml: policy.kwargs.gain: must be a finite number (got inf)"]
+
+
+def test_a_policy_that_fails_to_load_names_the_submission_and_its_entry(submission_copy):
+    broken = {"entry": "tests.plugins.faulty:BrokenConstructor", "kwargs": {}}
+    folder = submission_copy(lambda raw: raw["policy"].update(broken))
+    with pytest.raises(PolicyLoadError) as info:
+        load_submission(folder).load_policy()
+    assert str(info.value) == (
+        f"{folder / 'submission.yaml'}: policy.entry: policy 'tests.plugins.faulty:BrokenConstructor' (module) "
+        "failed to start: OSError: weights.pt not found"
+    )

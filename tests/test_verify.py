@@ -50,9 +50,7 @@ def test_a_changed_policy_does_not_verify(copy, tmp_path):
     sub = tmp_path / "weaker"
     sub.mkdir()
     text = (GOOD / "submission.yaml").read_text().replace("name: good", "name: weaker")
-    text = text.replace("gain: 4.0", "gain: 1.0").replace(
-        "../../faulty.py:GoodPolicy", "tests.plugins.faulty:GoodPolicy"
-    )
+    text = text.replace("gain: 4.0", "gain: 1.0")
     (sub / "submission.yaml").write_text(text)
     report = verify_run(copy, 3, submission_path=sub)
     assert not report.ok

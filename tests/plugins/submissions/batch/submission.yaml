@@ -3,7 +3,7 @@ display_name: The toy policy with act_batch
 authors: [evabench tests]
 license: MIT
 policy:
-  entry: ../../faulty.py:BatchPolicy
+  entry: tests.plugins.faulty:BatchPolicy
   kwargs: {gain: 4.0}
   call_timeout: 10
 observes:

@@ -3,7 +3,7 @@ display_name: A well-behaved toy policy
 authors: [evabench tests]
 license: MIT
 policy:
-  entry: ../../faulty.py:GoodPolicy
+  entry: tests.plugins.faulty:GoodPolicy
   kwargs: {gain: 4.0}
   call_timeout: 10
 observes:

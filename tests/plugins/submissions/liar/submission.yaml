@@ -3,7 +3,7 @@ display_name: Claims privileged state it does not use
 authors: [evabench tests]
 license: MIT
 policy:
-  entry: ../../faulty.py:GoodPolicy
+  entry: tests.plugins.faulty:GoodPolicy
   kwargs: {gain: 4.0}
   call_timeout: 10
 observes:

@@ -3,7 +3,7 @@ display_name: A policy that returns NaN on its third call
 authors: [evabench tests]
 license: MIT
 policy:
-  entry: ../../faulty.py:NaNPolicy
+  entry: tests.plugins.faulty:NaNPolicy
   kwargs: {after: 2}
   call_timeout: 10
 observes:
