@@ -2,8 +2,9 @@
 
 Like Gymnasium's env checker, for policies: it loads the submission, runs the
 policy for a few steps in a real scene and reports what it observes, the shape,
-range and finiteness of its actions, the time per call, batch support and
-whether the same seed and observations give the same actions. Anything that
+range and finiteness of its actions, the time per call, whether several
+different episodes batched together act as each does alone, and whether the
+same seed and observations give the same actions. Anything that
 would break a benchmark run is a failure.
 """
 
@@ -16,13 +17,18 @@ from typing import Any
 
 import numpy as np
 
-from evabench.episode import call_with_timeout, describe
+from evabench import suites
+from evabench.episode import call_with_timeout, describe, run_episode, run_episodes_batched
 from evabench.errors import UserError
-from evabench.policy import PolicyLoadError, as_action_chunk, task_context
+from evabench.policy import OLD_ACT_BATCH, PolicyLoadError, act_batch_takes_tasks, as_action_chunk, task_context
 from evabench.scene import LiberoScene
 from evabench.submission import Submission
 
 PASS, WARN, FAIL = "ok", "warn", "FAIL"
+BATCH_STEPS = 6
+"""Steps of the longer episodes of the batch check (the first runs half as many)."""
+ROUNDING = 1e-4
+"""Batched actions this close to the lone ones differ by rounding (a batched forward pass), not by state."""
 
 
 @dataclass(frozen=True)
@@ -80,7 +86,7 @@ def check_policy(
         report.add(PASS, "time per call", f"median {median * 1e3:.1f} ms, max {max(seconds) * 1e3:.1f} ms")
         if max(seconds) > 0.5 * submission.call_timeout:
             report.add(WARN, "timeout margin", f"a call took over half the {submission.call_timeout:g} s timeout")
-        _check_batch(policy, ctx, observations, actions, report, submission.call_timeout)
+        _check_batch(policy, scene, suite, task, init, steps, submission.call_timeout, report)
         second = _rollout(scene, policy, ctx, init, steps, submission.call_timeout, Report())
         same = second is not None and all(np.array_equal(a, b) for a, b in zip(actions, second[0], strict=True))
         if same:
@@ -140,23 +146,93 @@ def _report_actions(actions: list[np.ndarray], report: Report) -> None:
         report.add(WARN, "gripper", "some gripper commands are 0 (robosuite then keeps the last command)")
 
 
-def _check_batch(policy, ctx, observations, actions, report, timeout) -> None:
+def _check_batch(policy, scene, suite, task, init, steps, timeout, report) -> None:
+    """Different episodes batched together against each run alone: the same actions, or their states mix."""
     if not hasattr(policy, "act_batch"):
         report.add(PASS, "batch", "no act_batch (episodes run one at a time)")
         return
+    takes_tasks = act_batch_takes_tasks(policy)
+    other = (task + 1) % len(suites.suite_tasks(suite))
+    length = max(steps, BATCH_STEPS)
+    # another init state, another task, each its own seed; the first ends early, so later calls serve a subset
+    plan = [
+        (task, init, 1, length // 2),
+        (task, (init + 1) % scene.num_init_states, 2, length),
+        (other, init % suites.num_init_states(suite, other), 3, length),
+    ]
+    contexts = [
+        task_context(suite, t, seed, episode=f"check-policy/batch/{i}") for i, (t, _, seed, _) in enumerate(plan)
+    ]
+    extra = [LiberoScene(suite, t, cameras=policy.interface.cameras) for t, *_ in plan[1:]]
+    scenes = [scene, *extra]
     try:
-        call_with_timeout(lambda: policy.reset(ctx), timeout)
-        batch = call_with_timeout(lambda: policy.act_batch([observations[0], observations[0]]), timeout)
-        chunks = [as_action_chunk(b) for b in batch]
-    except Exception as exc:
-        report.add(FAIL, "batch", f"act_batch failed: {describe(exc) if not isinstance(exc, ValueError) else exc}")
+        alone = [
+            run_episode(sc, policy, ctx, i, max_steps=n, call_timeout=timeout)
+            for sc, ctx, (_, i, _, n) in zip(scenes, contexts, plan, strict=True)
+        ]
+        together = run_episodes_batched(
+            scenes, policy if takes_tasks else _WithoutTasks(policy),
+            [(ctx, i, None, None) for ctx, (_, i, _, _) in zip(contexts, plan, strict=True)],
+            max_steps=[n for *_, n in plan], call_timeout=timeout,
+        )  # fmt: skip
+    finally:
+        for sc in extra:
+            sc.close()
+    described = [f"{suite} task {t}, init {i}, seed {seed}" for t, i, seed, _ in plan]
+    for k, (one, batched) in enumerate(zip(alone, together, strict=True)):
+        if one.error or batched.error:
+            how = "alone" if one.error else "batched"
+            report.add(FAIL, "batch", f"episode {k + 1} ({described[k]}) {how}: {one.error or batched.error}")
+            return
+    differing = [k for k, (a, b) in enumerate(zip(alone, together, strict=True)) if not _same(a.actions, b.actions)]
+    n = len(plan)
+    if not differing:
+        if takes_tasks:
+            report.add(PASS, "batch", f"{n} different episodes batched together acted as each did alone")
+        else:
+            report.add(WARN, "batch", f"act_batch agrees here, but the batched executor refuses it: {OLD_ACT_BATCH}")
         return
-    if len(chunks) != 2:
-        report.add(FAIL, "batch", f"act_batch of 2 observations returned {len(chunks)} actions")
-    elif all(np.allclose(c, actions[0], atol=1e-5) for c in chunks):
-        report.add(PASS, "batch", "act_batch agrees with act")
+    k = differing[0]
+    a, b = alone[k].actions, together[k].actions
+    common = min(len(a), len(b))
+    unequal = np.flatnonzero((a[:common] != b[:common]).any(axis=1))
+    step = int(unequal[0]) if len(unequal) else common
+    gap = float(np.abs(a[:common] - b[:common]).max()) if common else float("inf")
+    what = (
+        f"{len(differing)} of {n} episodes batched acted otherwise than alone; episode {k + 1} ({described[k]}) "
+        f"from step {step} (largest difference {gap:.2g})"
+    )
+    if not takes_tasks:
+        report.add(FAIL, "batch", f"{what}: {OLD_ACT_BATCH}")
+    elif len(a) == len(b) and gap <= ROUNDING:
+        report.add(
+            WARN, "batch", f"{what}: batched inference rounds otherwise than one at a time, so a batched run's "
+            "action hashes will not match a re-run (evabench verify runs episodes one at a time)"
+        )  # fmt: skip
+    elif policy.interface.deterministic:
+        report.add(
+            FAIL, "batch", f"{what}: each episode's state must be its own (kept by tasks[i].slot, not by its "
+            "place in the batch), and act_batch must agree with act"
+        )  # fmt: skip
     else:
-        report.add(FAIL, "batch", "act_batch disagrees with act on the same observation")
+        report.add(WARN, "batch", f"{what} (declared stochastic)")
+
+
+def _same(a: np.ndarray, b: np.ndarray) -> bool:
+    return a.shape == b.shape and np.array_equal(a, b)
+
+
+class _WithoutTasks:
+    """An act_batch(observations) policy put through the lockstep runner, to show what it would do."""
+
+    def __init__(self, policy: Any):
+        self.policy, self.interface = policy, policy.interface
+
+    def reset(self, task):
+        self.policy.reset(task)
+
+    def act_batch(self, observations, tasks):
+        return self.policy.act_batch(observations)
 
 
 def run_check(submission: Submission, **kwargs: Any) -> int:

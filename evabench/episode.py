@@ -7,6 +7,7 @@ recorded; the caller goes on. An errored episode counts as a failure.
 
 from __future__ import annotations
 
+import dataclasses
 import signal
 import threading
 import time
@@ -16,7 +17,8 @@ from typing import Any
 
 import numpy as np
 
-from evabench.policy import TaskContext, as_action_chunk
+from evabench.errors import UserError
+from evabench.policy import OLD_ACT_BATCH, TaskContext, act_batch_takes_tasks, as_action_chunk
 from evabench.scene import EpisodeStart, LiberoScene
 
 
@@ -160,21 +162,25 @@ def run_episodes_batched(
     call_timeout: float | None = None,
     wait_steps: Sequence[int] | None = None,
 ) -> list[EpisodeResult]:
-    """Run several episodes in lockstep, one `act_batch` call per step for all that need an action.
+    """Run several episodes in lockstep, one `act_batch(observations, tasks)` call per step for all that need an action.
 
-    Each episode has its own scene. Every step follows `run_episode` exactly, so a policy whose
-    `act_batch` agrees with `act` gives the same results. A failing batched call ends every episode
-    it was serving as an error. Policies that batch keep no per-episode state: `reset` is called for
-    each episode before the batch starts.
+    Each episode has its own scene, and its task the slot of its place in `episodes`; `reset` is called
+    for each before the first call. Every step follows `run_episode` exactly, so a policy that keeps
+    each episode's state by its slot, and whose `act_batch` agrees with `act`, gives the same results.
+    A failing batched call ends every episode it was serving as an error. Raises UserError for a policy
+    whose act_batch takes no tasks (it would act with one episode's state in all).
     """
+    if not act_batch_takes_tasks(policy):
+        raise UserError(OLD_ACT_BATCH)
     began = time.perf_counter()
     interface = policy.interface
     states = []
     waits = wait_steps or [0] * len(scenes)
-    for scene, (task, init, variation, params), wait in zip(scenes, episodes, waits, strict=True):
+    for slot, (scene, (task, init, variation, params), wait) in enumerate(zip(scenes, episodes, waits, strict=True)):
         start = scene.reset(init, variation, params)
         scene.settle(wait)
-        states.append({"scene": scene, "start": start, "actions": [], "eef": [scene.proprio()["eef_pos"]],
+        task = dataclasses.replace(task, slot=slot)
+        states.append({"scene": scene, "task": task, "start": start, "actions": [], "eef": [scene.proprio()["eef_pos"]],
                        "queue": [], "error": None, "success": False, "done": False})  # fmt: skip
         try:
             call_with_timeout(lambda t=task: policy.reset(t), call_timeout)
@@ -192,9 +198,10 @@ def run_episodes_batched(
         asking = [s for s in active if not s["queue"]]
         if asking:
             observations = [s["scene"].observe(privileged=interface.privileged) for s in asking]
+            tasks = [s["task"] for s in asking]
             t0 = time.perf_counter()
             try:
-                replies = call_with_timeout(lambda obs=observations: policy.act_batch(obs), call_timeout)
+                replies = call_with_timeout(lambda obs=observations, ts=tasks: policy.act_batch(obs, ts), call_timeout)
                 if len(replies) != len(asking):
                     raise ValueError(f"act_batch returned {len(replies)} actions for {len(asking)} observations")
                 chunks = [as_action_chunk(r) for r in replies]

@@ -11,9 +11,15 @@ A policy is any object with an `interface`, `reset(task)` and `act(observation)`
 
 An action is LIBERO's OSC_POSE command: delta position (3) and delta rotation
 (3, axis-angle), each in [-1, 1] (robosuite scales them to at most 5 cm and
-0.5 rad per step), and the gripper (-1 open, +1 closed). A policy may also
-define `act_batch(observations) -> list of actions` to serve several episodes
-in one call.
+0.5 rad per step), and the gripper (-1 open, +1 closed).
+
+Batching (optional, for `--executor batched`): `act_batch(observations, tasks)
+-> list of actions` serves several running episodes in one call, `tasks[i]`
+being the TaskContext that `reset` got for the episode of `observations[i]`.
+`reset` is called once per episode, before its first action; a policy keeps
+each episode's state (action queue, history) by `task.slot`, which no two
+running episodes share. An `act_batch(observations)` without the tasks cannot
+tell episodes apart, and the batched executor refuses it.
 """
 
 from __future__ import annotations
@@ -66,6 +72,11 @@ class TaskContext:
     """The episode's seed, for a policy that samples."""
     objects: tuple[str, ...] = ()
     fixtures: tuple[str, ...] = ()
+    episode: str = ""
+    """The episode's key in its run, e.g. '2-optimized/libero_spatial/00/patch/g001/0002' ('' outside a run)."""
+    slot: int = 0
+    """Where to keep this episode's state: among the episodes running at once, no two share a slot
+    (0 .. n-1 under the batched executor, 0 otherwise). A reset with a slot starts a new episode there."""
 
 
 @runtime_checkable
@@ -75,6 +86,31 @@ class Policy(Protocol):
     def reset(self, task: TaskContext) -> None: ...
 
     def act(self, observation: Observation) -> np.ndarray: ...
+
+
+#: Why the batched executor refuses a policy whose act_batch takes no tasks.
+OLD_ACT_BATCH = (
+    "act_batch(observations) cannot tell its episodes apart (each would act with the state of the episode "
+    "reset last); batching needs act_batch(observations, tasks), tasks[i] being the TaskContext reset for "
+    "observations[i]'s episode, with per-episode state kept by tasks[i].slot (see evabench.policy)"
+)
+
+
+def act_batch_takes_tasks(policy: Any) -> bool:
+    """Whether the policy's act_batch takes the episodes' tasks, act_batch(observations, tasks).
+
+    One it cannot inspect is taken at its word: called with the tasks, a method that takes none raises.
+    """
+    import inspect
+
+    try:
+        parameters = inspect.signature(policy.act_batch).parameters.values()
+    except (TypeError, ValueError):
+        return True
+    positional = (inspect.Parameter.POSITIONAL_ONLY, inspect.Parameter.POSITIONAL_OR_KEYWORD)
+    if any(p.kind is inspect.Parameter.VAR_POSITIONAL for p in parameters):
+        return True
+    return sum(p.kind in positional for p in parameters) >= 2
 
 
 @dataclass
@@ -209,7 +245,7 @@ def as_action_chunk(value: Any) -> np.ndarray:
     return actions
 
 
-def task_context(suite: str, task_id: int, seed: int) -> TaskContext:
+def task_context(suite: str, task_id: int, seed: int, *, episode: str = "", slot: int = 0) -> TaskContext:
     from evabench import suites
 
     info = suites.task_info(suite, task_id)
@@ -221,6 +257,8 @@ def task_context(suite: str, task_id: int, seed: int) -> TaskContext:
         seed=seed,
         objects=info.objects,
         fixtures=info.fixtures,
+        episode=episode,
+        slot=slot,
     )
 
 

@@ -96,12 +96,12 @@ class Worker:
         return scene
 
     def run_batch(self, jobs: list[EpisodeJob]) -> list[Outcome]:
-        """Episodes of one task in lockstep, with one act_batch call per step."""
+        """Episodes of one task in lockstep, with one act_batch call per step (each its own slot)."""
         from evabench.episode import run_episodes_batched
 
         self.cache_size = max(self.cache_size, len(jobs))
         scenes = [self.scene(job.suite, job.task, i) for i, job in enumerate(jobs)]
-        episodes = [(task_context(j.suite, j.task, j.seed), j.init, j.variation, j.params) for j in jobs]
+        episodes = [(task_context(j.suite, j.task, j.seed, episode=j.key), j.init, j.variation, j.params) for j in jobs]
         results = run_episodes_batched(scenes, self.policy, episodes, max_steps=[j.max_steps for j in jobs],
                                        call_timeout=self.submission.call_timeout,
                                        wait_steps=[j.wait_steps for j in jobs])  # fmt: skip
@@ -117,7 +117,7 @@ class Worker:
             result = run_episode(
                 scene,
                 self.policy,
-                task_context(job.suite, job.task, job.seed),
+                task_context(job.suite, job.task, job.seed, episode=job.key),
                 job.init,
                 job.variation,
                 job.params,

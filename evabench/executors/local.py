@@ -39,14 +39,23 @@ class InlineExecutor:
 
 
 class BatchedExecutor(InlineExecutor):
-    """For policies with act_batch: the queued episodes of one task run together, one batched call per step."""
+    """For policies with act_batch(observations, tasks): the queued episodes of one task run together,
+    one batched call per step, each episode in its own slot."""
 
     def __init__(self, config: WorkerConfig, max_batch: int = 16):
         super().__init__(config)
-        if not hasattr(self.worker.policy, "act_batch"):
-            from evabench.errors import UserError
+        from evabench.errors import UserError
+        from evabench.policy import OLD_ACT_BATCH, act_batch_takes_tasks
 
-            raise UserError("the batched executor needs a policy with act_batch")
+        name = self.worker.submission.name
+        if not hasattr(self.worker.policy, "act_batch"):
+            self.worker.close()
+            raise UserError(
+                f"the batched executor needs a policy with act_batch(observations, tasks); '{name}' has none"
+            )
+        if not act_batch_takes_tasks(self.worker.policy):
+            self.worker.close()
+            raise UserError(f"the batched executor refuses '{name}': {OLD_ACT_BATCH}")
         self.max_batch = max_batch
         self.done: deque[tuple[EpisodeJob, Outcome]] = deque()
 

@@ -38,13 +38,20 @@ class ChunkPolicy(GoodPolicy):
 
 
 class BatchPolicy(GoodPolicy):
-    def act_batch(self, observations):
+    def act_batch(self, observations, tasks):
         return [self.act(o) for o in observations]
 
 
 class WrongBatchPolicy(GoodPolicy):
-    def act_batch(self, observations):
+    def act_batch(self, observations, tasks):
         return [-self.act(o) for o in observations]
+
+
+class OldBatchPolicy(GoodPolicy):
+    """Batches the way the README once said, act_batch(observations): right here only as it keeps no state."""
+
+    def act_batch(self, observations):
+        return [self.act(o) for o in observations]
 
 
 class RaisingPolicy(GoodPolicy):

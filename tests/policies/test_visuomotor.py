@@ -114,8 +114,13 @@ def test_policy_acts_from_pixels_and_the_instruction(trained):
         action = policy.act(observation)
         assert action.shape == (7,) and np.all(np.abs(action[:6]) <= 1) and abs(action[6]) == 1
         np.testing.assert_array_equal(policy.act(observation), action)  # deterministic
-        batch = policy.act_batch([observation, observation])
+        # batched, each episode acts on its own instruction: slot 1 holds another task's
+        first, second = task_context("libero_object", 2, 0), task_context("libero_object", 7, 0, slot=1)
+        policy.reset(first)
+        policy.reset(second)
+        batch = policy.act_batch([observation, observation], [first, second])
         np.testing.assert_allclose(batch[0], action, atol=1e-6)
+        assert not np.allclose(batch[1], action)
         # what it sees matters: a blacked-out camera changes the action
         dark = dataclasses.replace(observation, images={k: np.zeros_like(v) for k, v in observation.images.items()})
         assert not np.allclose(policy.act(dark), action)

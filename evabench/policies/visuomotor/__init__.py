@@ -63,26 +63,31 @@ class VisuomotorPolicy:
             execute_steps=1,
         )
         self.factor = config.camera_size // config.image_size
-        self.language = None
+        self.current: TaskContext | None = None
+        self.language: dict[int, torch.Tensor] = {}
+        """Each running episode's instruction embedding, by its slot (the only per-episode state)."""
 
     def reset(self, task: TaskContext) -> None:
         import torch
 
         with torch.no_grad():
-            self.language = self.net.embed([self.net.tokens(task.instruction)])
+            self.language[task.slot] = self.net.embed([self.net.tokens(task.instruction)])
+        self.current = task
 
     def act(self, observation: Observation) -> np.ndarray:
-        return self.act_batch([observation])[0]
+        if self.current is None:
+            raise RuntimeError("act() before reset()")
+        return self.act_batch([observation], [self.current])[0]
 
-    def act_batch(self, observations: Sequence[Observation]) -> list[np.ndarray]:
-        """One forward pass for several episodes of the task last reset (the executor batches by task)."""
+    def act_batch(self, observations: Sequence[Observation], tasks: Sequence[TaskContext]) -> list[np.ndarray]:
+        """One forward pass for several episodes, each with its own instruction."""
         import torch
 
         from evabench.policies.visuomotor.model import pixels, to_action
 
-        if self.language is None:
+        if any(t.slot not in self.language for t in tasks):
             raise RuntimeError("act() before reset()")
-        language = self.language.expand(len(observations), -1)
+        language = torch.cat([self.language[t.slot] for t in tasks])
         images = {
             name: pixels(downsample(np.stack([o.images[name] for o in observations]), self.factor))
             for name in self.net.config.cameras
