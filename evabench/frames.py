@@ -42,7 +42,8 @@ def film(worker, record: dict[str, Any], spec) -> tuple[np.ndarray, bool]:
 
     try:
         result = run_episode(
-            scene, worker.policy, task_context(job.suite, job.task, job.seed), job.init, job.variation, job.params,
+            scene, worker.policy, task_context(job.suite, job.task, job.seed, episode=job.key),
+            job.init, job.variation, job.params,
             max_steps=job.max_steps, call_timeout=worker.submission.call_timeout, observer=observer,
             wait_steps=job.wait_steps,
         )  # fmt: skip

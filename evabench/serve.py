@@ -17,7 +17,7 @@ evabench's `RemotePolicy` can both use it:
 
 Episodes. A policy is reset (`policy.reset(TaskContext)`) when an episode starts:
 - when a message holds `"evabench/reset": {suite, task_id, instruction, goal, seed,
-  objects, fixtures}` (RemotePolicy sends it on its own at reset, answered with
+  objects, fixtures, episode}` (RemotePolicy sends it on its own at reset, answered with
   `{"evabench/ack": "reset"}`, and with the first observation after a reconnection);
 - otherwise, for plain openpi clients, on a connection's first observation and
   whenever its "prompt" changes. Their context is the prompt alone (suite "",

@@ -228,6 +228,7 @@ def task_from_wire(raw: Mapping[str, Any]) -> TaskContext:
         seed=int(raw.get("seed", 0)),
         objects=tuple(str(x) for x in raw.get("objects", ())),
         fixtures=tuple(str(x) for x in raw.get("fixtures", ())),
+        episode=str(raw.get("episode", "")),
     )
 
 
