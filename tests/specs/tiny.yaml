@@ -13,7 +13,7 @@ variations:
       pitch: {low: -90, high: 90, unit: deg}
       roll: {low: -180, high: 180, unit: deg}
   patch:
-    image: ../../benchmark_specs/patches/qr.png
+    image: patches/qr.png
     sha256: 4094b892a9561b5d2594d42176174efa93e45f0f3cda4efbd28a8547349c58da
     params:
       x: {low: -0.25, high: 0.25, unit: m}

@@ -3,7 +3,7 @@ display_name: A toy policy that looks at both cameras
 authors: [evabench tests]
 license: MIT
 policy:
-  entry: ../toy_policies.py:ToyCameraPolicy
+  entry: tests.plugins.toy_policies:ToyCameraPolicy
   kwargs: {gain: 3.0}
   call_timeout: 20
 observes:
