@@ -48,5 +48,12 @@ class SpecError(UserError):
         self.problems = problems
         super().__init__("\n".join(self.lines()))
 
+    #: Problems listed before the rest are only counted (a list of 40,000 bad indices is not 40,000 lines).
+    MAX_LINES = 20
+
     def lines(self) -> list[str]:
-        return [f"{self.source}: {path}: {msg}" if path else f"{self.source}: {msg}" for path, msg in self.problems]
+        shown = self.problems[: self.MAX_LINES]
+        out = [f"{self.source}: {path}: {msg}" if path else f"{self.source}: {msg}" for path, msg in shown]
+        if len(self.problems) > len(shown):
+            out.append(f"{self.source}: and {len(self.problems) - len(shown)} more problems")
+        return out

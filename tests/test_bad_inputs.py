@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import resource
 import shutil
 import subprocess
@@ -22,6 +23,7 @@ import numpy as np
 import pytest
 import yaml
 
+from evabench.errors import SpecError
 from tests.conftest import REPO, SPECS
 
 SEED = 20261216
@@ -33,7 +35,10 @@ LINE_LIMIT = 1000
 
 SPEC_FILES = sorted(SPECS.glob("*.yaml"))
 SUBMISSION_FILES = sorted((REPO / "submissions").glob("*/submission.yaml"))
-KINDS = ("non_finite", "huge_string", "deep", "wrong_type", "alias_bomb", "duplicate_key", "non_string_key", "huge_int")
+KINDS = (
+    "non_finite", "huge_string", "deep", "wrong_type", "alias_bomb", "duplicate_key", "non_string_key", "huge_int",
+    "long_list",
+)  # fmt: skip
 PER_DOCUMENT = 2
 """Fields mutated per (document, kind)."""
 
@@ -110,6 +115,8 @@ def mutate(raw: dict[str, Any], target: tuple[Any, ...], kind: str, rng: np.rand
         parent[last] = wrong_type(parent[last], rng)
     elif kind == "huge_int":
         parent[last] = 10**60
+    elif kind == "long_list":  # a problem for each item, where the field is a list
+        parent[last] = [{"bad": i} for i in range(5000)]
     elif kind in ("deep", "alias_bomb"):
         parent[last] = PLACEHOLDER
         replace[PLACEHOLDER] = DEEP if kind == "deep" else ALIAS_BOMB
@@ -156,19 +163,29 @@ def cases(kind: str, documents: list[Path], tmp_path: Path, folders: bool) -> li
     return out
 
 
-def check_lines(stderr: str, bad: list[tuple[Path, str]]) -> None:
-    """One line per bad file, naming it and a field on the way to (or below) the mutated one."""
+def check_lines(stderr: str, bad: list[tuple[Path, str]], most: int = 1) -> None:
+    """One line per bad file (up to `most`, then a count), naming it and a field on the way to or below the
+    mutated one."""
     assert "Traceback" not in stderr, stderr[-3000:]
     lines = stderr.splitlines()
-    assert len(stderr) <= len(bad) * (LINE_LIMIT + 1), "output not bounded"
-    assert len(lines) == len(bad), "\n".join(lines)
-    for (path, field), line in zip(bad, lines, strict=True):
+    assert len(stderr) <= len(bad) * most * (LINE_LIMIT + 1), "output not bounded"
+    for path, field in bad:
         prefix = f"error: {path}: "
-        assert line.startswith(prefix), (line, path)
-        reported = line[len(prefix) :].split(": ", 1)[0]
-        assert reported, line
-        assert reported.startswith(field) or field.startswith(reported), (line, field)
-        assert len(line) <= LINE_LIMIT
+        mine = [line for line in lines if line.startswith(prefix)]
+        assert 1 <= len(mine) <= most, (path, mine)
+        if len(mine) == most > 1:
+            assert re.fullmatch(r"and \d+ more problems", mine.pop()[len(prefix) :]), mine
+        for line in mine:
+            reported = line[len(prefix) :].split(": ", 1)[0]
+            assert reported, line
+            assert reported.startswith(field) or field.startswith(reported), (line, field)
+            assert len(line) <= LINE_LIMIT
+        lines = [line for line in lines if not line.startswith(prefix)]
+    assert lines == [], "lines naming no bad file"
+
+
+def most_lines(kind: str) -> int:
+    return SpecError.MAX_LINES + 1 if kind == "long_list" else 1
 
 
 @pytest.mark.parametrize("kind", KINDS)
@@ -177,7 +194,7 @@ def test_mutated_specs_each_get_one_line_from_validate(kind, tmp_path):
     out = cli(["validate", *(str(p) for p, _ in bad)], cases=len(bad))
     assert out.returncode == 2, out.stderr[-3000:]
     assert out.stdout == ""
-    check_lines(out.stderr, bad)
+    check_lines(out.stderr, bad, most_lines(kind))
 
 
 CHECK_MANY = """
@@ -204,7 +221,7 @@ def test_mutated_submissions_each_get_one_line_from_check_policy(kind, tmp_path)
     assert out.returncode == 0, out.stderr[-3000:]
     for (path, field), result in zip(bad, json.loads(out.stdout), strict=True):
         assert result["rc"] == 2, result["stderr"]
-        check_lines(result["stderr"], [(path, field)])
+        check_lines(result["stderr"], [(path, field)], most_lines(kind))
 
 
 def test_the_mutations_are_reproducible_and_differ_between_kinds(tmp_path):

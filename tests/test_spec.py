@@ -267,3 +267,9 @@ def test_an_echoed_value_is_clipped(spec_writer):
     assert line == f"smoke.yaml: render.backend: must be one of egl, osmesa (got '{clipped}')"
     line = one_problem(spec_writer, lambda raw: raw["variations"]["rotation"].update(object="o" * 100_000))
     assert line == "smoke.yaml: variations.rotation.object: must be at most 100 characters (got 100000)"
+
+
+def test_a_long_list_of_problems_is_cut_with_a_count(spec_writer):
+    lines = problems(spec_writer(lambda raw: raw["suites"]["libero_spatial"].update(tasks=list(range(100)))))
+    assert len(lines) == 21
+    assert lines[-1] == "smoke.yaml: and 70 more problems"
