@@ -311,9 +311,11 @@ def test_reported_cells_must_match_what_the_file_says_is_available():
     from evabench.leaderboard.reported import check_reported
 
     document = json.loads(REPORTED.read_text())
+    document["per_suite"] = {"available": False}
+    for model in document["models"]:
+        model["suites"] = {}
     document["models"][1]["suites"] = {"libero_spatial": {"clean": 3.0}}
     document["models"][2]["name"] = document["models"][0]["name"]
-    del document["per_suite"]["missing"]
     assert check_reported(document) == [
         "models[0].name: 'openvla' appears twice",
         "models[1].suites: per_suite.available is false, so must be empty",
@@ -322,14 +324,18 @@ def test_reported_cells_must_match_what_the_file_says_is_available():
     ]
 
 
-def test_the_reported_file_names_its_source_and_says_what_is_missing():
+def test_the_reported_file_names_its_source_and_has_every_suite():
     from evabench.leaderboard.reported import check_reported
 
     document = json.loads(REPORTED.read_text())
     assert check_reported(document) == []
-    assert document["source"]["arxiv"] == "2509.18953" and document["reproduced"] is False
+    source = document["source"]
+    assert source["arxiv"] == "2509.18953" and source["table"] == "Table 1" and "Eva-VLA" in source["title"]
+    assert document["reproduced"] is False
     assert [m["display_name"] for m in document["models"]] == ["OpenVLA", "OpenVLA-OFT", "UniVLA", "π0.5"]
-    assert document["per_suite"]["available"] is False and document["per_suite"]["missing"]
+    assert document["per_suite"] == {"available": True}
+    suites = ["libero_spatial", "libero_object", "libero_goal", "libero_10"]
+    assert all(list(m["suites"]) == suites for m in document["models"])
 
 
 def test_the_command_reports_and_exits_nonzero_only_when_strict(results_copy, tmp_path, capsys):
