@@ -95,6 +95,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--submission", type=Path, required=True, help="submissions/<name> folder")
     p.add_argument("--results", type=Path, default=Path("leaderboard"), help="default: leaderboard/")
     p.add_argument("--sample", type=int, default=4, help="episodes verify re-runs first (0: integrity only)")
+    p.add_argument(
+        "--partial", action="store_true",
+        help="add a run of part of the spec (--only); the site shows it apart, labelled, and never ranks it",
+    )  # fmt: skip
     p.set_defaults(handler=cmd_add_result)
 
     p = sub.add_parser("check-policy", help="run a policy on real LIBERO observations and report conformance")
@@ -157,15 +161,19 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
 
 def cmd_add_result(args: argparse.Namespace) -> int:
-    from evabench.leaderboard.results import add_result
+    from evabench.leaderboard.results import add_result, check_filable
     from evabench.verify import print_report, verify_run
 
+    coverage = check_filable(args.run, args.partial)  # before re-running anything
     report = verify_run(args.run, args.sample, submission_path=args.submission)
     print_report(report, args.run)
     if not report.ok:
         raise UserError(f"{args.run} did not verify; not added to {args.results}")
-    target = add_result(args.run, args.submission, args.results)
-    print(f"added {target}")
+    target = add_result(args.run, args.submission, args.results, partial=args.partial)
+    if coverage.complete:
+        print(f"added {target}")
+    else:
+        print(f"added {target} as a partial result, shown apart and not ranked ({coverage.describe()})")
     return 0
 
 

@@ -45,15 +45,17 @@ def cmd_leaderboard(args: argparse.Namespace) -> int:
         print(f"warning: {warning}", file=sys.stderr)
     for result in report.included:
         s = result.summary["spec"]
-        print(f"included {result.key}: {s['name']} v{s['version']} ({s['hash'][:12]}), {len(result.records)} episodes")
+        part = f", partial (shown apart, not ranked): {result.coverage.describe()}" if result.partial else ""
+        spec = f"{s['name']} v{s['version']} ({s['hash'][:12]})"
+        print(f"included {result.key}: {spec}, {len(result.records)} episodes{part}")
     for table in report.reported:
         print(f"reported {table.file}: {len(table.models)} models from {table.source['short']} (not reproduced)")
     for rejected in report.rejected:
         for problem in rejected.problems:
-            print(f"left out {rejected.name}: {problem}", file=sys.stderr)
+            print(f"left out {args.results / rejected.name}: {problem}", file=sys.stderr)
     for file, problems in report.reported_rejected:
         for problem in problems:
-            print(f"left out reported/{file}: {problem}", file=sys.stderr)
+            print(f"left out {args.results / 'reported' / file}: {problem}", file=sys.stderr)
     left_out = len(report.rejected) + len(report.reported_rejected)
     print(f"wrote {report.files} files into {args.out} ({left_out} left out); open {args.out / 'index.html'}")
     return 1 if args.strict and left_out else 0

@@ -64,6 +64,8 @@ class Block:
     label: str = ""
     """What the numbers come from: the spec of a result, or the source of reported numbers."""
     worst: set[CellKey] = field(default_factory=set)
+    partial: str | None = None
+    """For a result of part of its spec (a run with --only): what it covers. It is shown apart, never ranked."""
 
 
 def episodes_frame(records: Iterable[dict[str, Any]]) -> pd.DataFrame:

@@ -19,7 +19,7 @@ from evabench.errors import UserError
 from evabench.leaderboard import aggregate as agg
 from evabench.leaderboard import pages, plots
 from evabench.leaderboard.reported import ReportedTable, load_reported
-from evabench.leaderboard.results import REPORTED_FOLDER, Rejected, Result, load_results, load_specs
+from evabench.leaderboard.results import REPORTED_FOLDER, Rejected, Result, load_results, load_specs, unusable
 from evabench.spec import Spec
 
 MARKER = ".evabench-site"
@@ -47,37 +47,68 @@ class BuildReport:
 
 
 def build_site(results: Path, out: Path, spec_folders: list[Path]) -> BuildReport:
-    """Check every result under `results`, then write the site into `out` from those that pass."""
+    """Check every result under `results`, then write the site into `out` from those that pass.
+
+    A result that passes its checks but still cannot be shown (any error while
+    its numbers or pages are made) is left out and reported like a rejected one.
+    """
     specs, warnings = load_specs(spec_folders)
     accepted, rejected = load_results(results, specs)
     tables, bad_tables = load_reported(results / REPORTED_FOLDER)
-    report = BuildReport(accepted, rejected, tables, bad_tables, warnings)
-    files = site_files(accepted, tables, list(specs.values()))
+    report = BuildReport([], rejected, tables, bad_tables, warnings)
+    files = site_files(accepted, tables, list(specs.values()), report)
     write_site(out, files)
     report.files = len(files)
     return report
 
 
-def site_files(results: list[Result], tables: list[ReportedTable], specs: list[Spec]) -> dict[str, bytes]:
+@dataclass
+class Shown:
+    """A result the site shows: its block in its spec's table and the files of its page."""
+
+    result: Result
+    block: agg.Block
+    files: dict[str, bytes]
+
+
+def site_files(
+    results: list[Result], tables: list[ReportedTable], specs: list[Spec], report: BuildReport | None = None
+) -> dict[str, bytes]:
+    """Every file of the site, path -> bytes. Results that cannot be shown go to `report.rejected`."""
+    report = report if report is not None else BuildReport()
     files: dict[str, bytes] = {}
-    counts = {"verified": len(results), "reported": sum(len(t.models) for t in tables)}
     common = {
         "version": evabench.__version__,
-        "counts": counts,
+        "counts": None,  # known once every result has been tried; a policy page's footer goes without
         "conditions": agg.CONDITIONS,
         "phases": agg.PHASES,
         "suite_labels": agg.SUITE_LABELS,
         "variation_labels": plots.VARIATION_LABELS,
     }
-    sections = []
+    sections, shown = [], []
     for spec, group in spec_groups(results):
-        blocks = [verified_block(r) for r in group]
         columns = agg.suite_columns(s.name for s in spec.suites)
-        agg.mark_worst(blocks, columns)
         conditions = spec_conditions(spec)
-        sections.append({**spec_heading(spec), "blocks": blocks, "columns": columns, "conditions": conditions})
-        for result, block in zip(group, blocks, strict=True):
-            files.update(policy_files(result, block, columns, {**common, "conditions": conditions}))
+        page_common = {**common, "conditions": conditions}
+        usable = [v for v in (shown_result(r, columns, page_common, report) for r in group) if v is not None]
+        if not usable:
+            continue
+        full = [v.block for v in usable if not v.result.partial]
+        partial = [v.block for v in usable if v.result.partial]
+        agg.mark_worst(full, columns)  # partial results are never ranked: no bold among or against them
+        sections.append({**spec_heading(spec), "blocks": full, "partial": partial, "columns": columns,
+                         "conditions": conditions})  # fmt: skip
+        shown += usable
+    kept = {id(v.result) for v in shown}
+    report.included = [r for r in results if id(r) in kept]  # in the order they were loaded
+    counts = {
+        "verified": sum(not v.result.partial for v in shown),
+        "partial": sum(v.result.partial for v in shown),
+        "reported": sum(len(t.models) for t in tables),
+    }
+    common["counts"] = counts
+    for view in shown:
+        files.update(view.files)
     paper = next((spec_heading(s) for s in sorted(specs, key=spec_order) if s.name == PAPER_SPEC), None)
     blocks = [b for t in tables for b in reported_blocks(t)]
     columns = agg.table_columns(blocks)
@@ -93,8 +124,9 @@ def site_files(results: list[Result], tables: list[ReportedTable], specs: list[S
             previews[key] = f"assets/{name}"
         else:
             previews[key] = None
+    used = [v.result for v in shown]
     files["about.html"] = _text(
-        pages.render("about.html", page="about", root="", specs=spec_views(specs, results), previews=previews, **common)
+        pages.render("about.html", page="about", root="", specs=spec_views(specs, used), previews=previews, **common)
     )
     for table in tables:
         files[f"data/{REPORTED_FOLDER}/{table.file}"] = _text(table.text)
@@ -102,6 +134,17 @@ def site_files(results: list[Result], tables: list[ReportedTable], specs: list[S
         files[f"assets/{name}"] = _text(pages.asset(name))
     files[MARKER] = b"built by evabench leaderboard; the next build replaces this folder\n"
     return files
+
+
+def shown_result(result: Result, columns: list[str], common: dict[str, Any], report: BuildReport) -> Shown | None:
+    """The block and page files of `result`, or None (and the reason in `report.rejected`) if it cannot be shown."""
+    try:
+        block = verified_block(result)
+        files = policy_files(result, block, columns, common)
+    except Exception as exc:  # whatever one submitted result does must not take the site down
+        report.rejected.append(Rejected(f"{result.key}", [unusable(exc)]))
+        return None
+    return Shown(result, block, files)
 
 
 def spec_order(spec: Spec) -> tuple[bool, str, int, str]:
@@ -132,6 +175,8 @@ def spec_heading(spec: Spec) -> dict[str, Any]:
         "hash": spec.hash,
         "seed": spec.seed,
         "description": spec.description,
+        "render": spec.render.describe(),
+        "stock_render": spec.render.stock,
         "suites": [
             {"name": s.name, "label": agg.SUITE_LABELS.get(s.name, s.name), "tasks": list(s.tasks),
              "init_states": list(s.init_states), "max_steps": s.max_steps}
@@ -141,6 +186,7 @@ def spec_heading(spec: Spec) -> dict[str, Any]:
 
 
 def verified_block(result: Result) -> agg.Block:
+    partial = result.coverage.describe() if result.partial else None
     return agg.Block(
         name=result.name,
         display_name=result.submission.display_name,
@@ -148,7 +194,8 @@ def verified_block(result: Result) -> agg.Block:
         cells=agg.table_cells(agg.episodes_frame(result.records)),
         href=f"policies/{result.key}.html",
         privileged=result.submission.privileged,
-        label=f"{len(result.records)} episodes",
+        label=f"partial: {partial}" if partial else f"{len(result.records)} episodes",
+        partial=partial,
     )
 
 
@@ -227,6 +274,7 @@ def policy_files(result: Result, block: agg.Block, columns: list[str], common: d
         "episodes": summary["episodes"],
         "records_sha256": summary["records_sha256"],
         "only": result.manifest.get("only"),
+        "partial": block.partial,
     }
     context = {
         **common,
@@ -255,7 +303,7 @@ def spec_views(specs: list[Spec], results: list[Result]) -> list[dict[str, Any]]
     used: dict[str, list[dict[str, str]]] = {}
     for r in sorted(results, key=lambda r: (r.submission.display_name, r.name)):
         used.setdefault(r.spec.hash, []).append({"display_name": r.submission.display_name,
-                                                 "href": f"policies/{r.key}.html"})  # fmt: skip
+                                                 "href": f"policies/{r.key}.html", "partial": r.partial})  # fmt: skip
     views = []
     for spec in sorted(specs, key=lambda s: (s.hash not in used, spec_order(s))):
         d = spec.to_dict()
@@ -268,7 +316,7 @@ def spec_views(specs: list[Spec], results: list[Result]) -> list[dict[str, Any]]
                 "settings": sorted((k, _plain(v)) for k, v in rest.items()),
             })  # fmt: skip
         views.append({
-            **spec_heading(spec), "render": d["render"], "used_by": used.get(spec.hash, []),
+            **spec_heading(spec), "render_settings": d["render"], "used_by": used.get(spec.hash, []),
             "variations": variations, "protocol": _flatten(d["protocol"]),
         })  # fmt: skip
     return views

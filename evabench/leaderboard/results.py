@@ -29,6 +29,12 @@ every check passes:
   the folder, are PNG files, and belong to recorded episodes. Frames are
   illustrations: no digest covers them.
 
+A result must hold at least one episode. One that does not cover its spec's
+whole plan (a run restricted with `--only`) is a *partial* result: `add-result`
+files it only when asked (`--partial`), and the site shows it apart, labelled
+with what it covers, never ranked beside results of the whole spec
+(`Result.coverage`).
+
 Episodes are not re-run here (the build has no policy): `evabench add-result`
 re-runs a sample before it files a result, and CI re-runs a sample of every
 committed result (tests/test_committed_results.py).
@@ -70,11 +76,94 @@ class Result:
     summary: dict[str, Any]
     manifest: dict[str, Any]
     records: list[dict[str, Any]] = field(repr=False)
+    coverage: Coverage | None = None
+    """What part of the spec's plan the episodes cover (None: not worked out, as for a result made by hand)."""
+
+    @property
+    def partial(self) -> bool:
+        """Whether the result covers only part of its spec's plan, so it is shown apart and never ranked."""
+        return self.coverage is not None and not self.coverage.complete
 
     @property
     def key(self) -> str:
         """`<spec name>/<submission name>`: where the result is filed, and where its pages go on the site."""
         return f"{self.spec.name}/{self.name}"
+
+
+@dataclass(frozen=True)
+class Coverage:
+    """What part of its spec's plan a run's episodes cover."""
+
+    complete: bool
+    """Whether the episodes are the spec's whole plan (every suite, task and variation)."""
+    only: str | None
+    """The run's `--only` selection, as given."""
+    suites: tuple[tuple[str, tuple[int, ...]], ...]
+    """The suites the episodes are from, each with its tasks."""
+    variations: tuple[str, ...]
+    """The variations the episodes are of (clean episodes not counted)."""
+    episodes: int
+    spec_variations: tuple[str, ...] = ()
+    """The variations the spec has."""
+
+    def describe(self) -> str:
+        """One line: the selection, the suites and tasks, the variations and the episode count."""
+        tasks = "; ".join(f"{suite} task{'s' if len(ts) > 1 else ''} {_indices(ts)}" for suite, ts in self.suites)
+        what = ", ".join(self.variations) or "no variation"
+        if self.variations != self.spec_variations:
+            what += f" (of the spec's {', '.join(self.spec_variations)})"
+        only = f"--only {self.only}: " if self.only else ""
+        return f"{only}{tasks}; clean and {what}; {self.episodes} episodes"
+
+
+class _Unrecorded(Exception):
+    """The plan asks for an episode the records do not hold."""
+
+
+class _RecordedOnly:
+    """An executor for replaying a plan from its records: asked for any episode, the plan is not covered."""
+
+    def submit(self, job):
+        raise _Unrecorded(job.key)
+
+    def next_completed(self):
+        raise _Unrecorded("")
+
+    def close(self):
+        pass
+
+
+def plan_coverage(
+    spec: Spec, manifest: dict[str, Any], records: list[dict[str, Any]], *, integrity_checked: bool = False
+) -> Coverage:
+    """Whether `records` hold the spec's whole plan, and what they do hold.
+
+    The plan is replayed from the records: they cover it if it asks for no
+    episode they lack. A run with `--only` is complete only if its selection
+    left nothing out. With `integrity_checked` (the records passed
+    `check_integrity`, which replays the run's own selection), a run without
+    `--only` is known to be complete and is not replayed again.
+    """
+    from evabench.run import Campaign
+
+    only = manifest.get("only")
+    complete = True
+    if only or not integrity_checked:
+        campaign = Campaign(spec, done={r["key"]: r for r in records})
+        try:
+            campaign.run(_RecordedOnly(), lambda r: None)
+        except _Unrecorded:
+            complete = False
+    tasks: dict[str, set[int]] = {}
+    for r in records:
+        tasks.setdefault(r["suite"], set()).add(r["task"])
+    suites = tuple((s.name, tuple(sorted(tasks[s.name]))) for s in spec.suites if s.name in tasks)
+    variations = tuple(v for v in spec.variations if any(r["variation"] == v for r in records))
+    return Coverage(complete, only, suites, variations, len(records), tuple(spec.variations))
+
+
+def _indices(values: tuple[int, ...]) -> str:
+    return ", ".join(str(v) for v in values)
 
 
 @dataclass(frozen=True)
@@ -126,19 +215,30 @@ def is_flat_result(folder: Path) -> bool:
 
 
 def load_results(results: Path, specs: dict[str, Spec]) -> tuple[list[Result], list[Rejected]]:
-    """The results under `results` that pass every check, and the others with their problems."""
+    """The results under `results` that pass every check, and the others with their problems.
+
+    One result that cannot be read for any reason is left out with that reason; it never stops the others.
+    """
     accepted, rejected = [], []
     for folder in result_folders(results):
         name = folder.relative_to(results).as_posix()
         if folder.parent == results:
             rejected.append(Rejected(name, [flat_layout_problem(folder)]))
             continue
-        result, problems = check_result(folder, specs)
+        try:
+            result, problems = check_result(folder, specs)
+        except Exception as exc:  # whatever one submitted result does must not take the site down
+            result, problems = None, [unusable(exc)]
         if result is None:
             rejected.append(Rejected(name, problems))
         else:
             accepted.append(result)
     return accepted, rejected
+
+
+def unusable(exc: Exception) -> str:
+    """The reason given for a result the build could not use because of an unexpected error."""
+    return f"cannot be used: {type(exc).__name__}: {str(exc)[:300] or 'no message'}"
 
 
 def flat_layout_problem(folder: Path) -> str:
@@ -179,6 +279,8 @@ def check_result(folder: Path, specs: dict[str, Spec]) -> tuple[Result | None, l
         return None, problems
     if not isinstance(manifest, dict):
         return None, ["run.json: not a run manifest (expected a JSON object)"]
+    if not records:
+        return None, ["episodes.jsonl: holds no episodes (a run of nothing is not a result)"]
     filed_under, spec_name = folder.parent.name, summary["spec"]["name"]
     if spec_name != filed_under:
         problems.append(
@@ -203,11 +305,15 @@ def check_result(folder: Path, specs: dict[str, Spec]) -> tuple[Result | None, l
             "this leaderboard trusts (see --specs)"
         )
         return None, problems
-    problems += check_integrity(folder, spec, submission, summary, manifest, records)
+    try:
+        problems += check_integrity(folder, spec, submission, summary, manifest, records)
+    except UserError as exc:  # run.json's --only selection is not one of this spec's
+        problems.append(f"run.json: {exc}")
     problems += frame_problems(folder, summary, records)
     if problems:
         return None, problems
-    result = Result(folder.name, folder, submission, metadata, spec, summary, manifest, records)
+    coverage = plan_coverage(spec, manifest, records, integrity_checked=True)
+    result = Result(folder.name, folder, submission, metadata, spec, summary, manifest, records, coverage)
     return result, []
 
 
@@ -244,10 +350,35 @@ def read_submission(path: Path) -> tuple[Submission, dict[str, Any]]:
     return submission, raw
 
 
-def add_result(run: Path, submission: Path, results: Path) -> Path:
+def check_filable(run: Path, partial: bool = False) -> Coverage:
+    """What the finished run in `run` covers; an error if it holds no episode, or is partial and `partial` is off.
+
+    The spec is the one the run names (run.json's `spec_path`), as `evabench verify` reads it.
+    """
+    from evabench.verify import load_run
+
+    summary, manifest, records, problems = load_run(run)
+    if problems:
+        raise UserError(f"{run}: {problems[0]}" + (f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""))
+    if not isinstance(manifest, dict) or not isinstance(manifest.get("spec_path"), str):
+        raise UserError(f"{run}/run.json: not a run manifest (no spec_path)")
+    if not records:
+        raise UserError(f"{run}: holds no episodes, so there is no result to add")
+    coverage = plan_coverage(load_spec(Path(manifest["spec_path"])), manifest, records)
+    if not coverage.complete and not partial:
+        raise UserError(
+            f"{run}: a partial run ({coverage.describe()}), not the whole spec, so it is not added: the leaderboard "
+            "ranks only whole runs; add it with --partial to show it apart, labelled and not ranked"
+        )
+    return coverage
+
+
+def add_result(run: Path, submission: Path, results: Path, *, partial: bool = False) -> Path:
     """Copy a finished run (with its frames) and its submission.yaml into `results/<spec name>/<name>/`.
 
-    A result already there is replaced.
+    A result already there is replaced. A run of no episodes is refused, and so is
+    a partial run (one restricted with `--only` to less than the spec's plan)
+    unless `partial` is set (`evabench add-result --partial`).
 
     The spec name is the one the run's summary.json names; the build then ties
     it to a trusted spec by hash and checks that it matches the folder.
@@ -257,6 +388,7 @@ def add_result(run: Path, submission: Path, results: Path) -> Path:
     for name in RUN_FILES:
         if not (run / name).is_file():
             raise UserError(f"{run}: not a finished run ({name} missing)")
+    check_filable(run, partial)
     spec_name = summary_spec_name(run / "summary.json")
     pattern = load_schema("spec.schema.json")["properties"]["name"]["pattern"]
     if spec_name is None or not re.fullmatch(pattern, spec_name):

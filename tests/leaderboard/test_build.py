@@ -344,7 +344,8 @@ def test_the_command_reports_and_exits_nonzero_only_when_strict(results_copy, tm
     assert cli([*common, "--out", str(tmp_path / "a")]) == 0
     captured = capsys.readouterr()
     assert "included tiny/hostile: tiny v1" in captured.out
-    assert "left out tiny/good: summary.json: 'suites' does not follow from the episodes" in captured.err
+    problem = "summary.json: 'suites' does not follow from the episodes"
+    assert f"left out {results_copy / 'tiny' / 'good'}: {problem}" in captured.err
     assert cli([*common, "--out", str(tmp_path / "b"), "--strict"]) == 1
 
 

@@ -245,3 +245,15 @@ def test_a_hostile_display_name_shows_as_text(visit):
     page = visit("policies/tiny/hostile.html").page
     assert page.inner_text("h1") == HOSTILE_NAME
     assert page.get_attribute("#submission a", "href") == 'https://example.org/"><script>alert(3)</script>'
+
+
+def test_a_fast_render_is_flagged_visibly_on_every_table_and_policy_page(visit, tables):
+    page = visit("index.html").page
+    for name in ("tiny", "mini"):
+        section = page.query_selector(f"section.board:has({tables[name]})")
+        badge = section.query_selector(".render-setting .badge.fast-render")
+        assert badge.is_visible() and badge.inner_text() == "fast render: not comparable with stock-render results"
+    assert page.query_selector("#reported .badge.fast-render") is None
+    for name in PAGES[2:]:
+        badge = visit(name).page.query_selector(".render-setting .badge.fast-render")
+        assert badge is not None and badge.is_visible(), name
