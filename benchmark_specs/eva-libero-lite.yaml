@@ -2,8 +2,12 @@
 # hours of (resumable) running: the spec the committed leaderboard results of
 # the reference policies come from. Same variations and bounds as
 # eva-libero-v1; smaller searches, no shadows, no anti-aliasing.
+# Version 2 (2026-12-16): the light is computed per pixel, an exact Gaussian on
+# the task surface (version 1's spot snapped to the floor's 25 cm render grid,
+# so its illumination rows did not measure this light), and scenes are drawn
+# with MuJoCo's stock tessellation as LIBERO draws them.
 name: eva-libero-lite
-version: 1
+version: 2
 seed: 20261214
 description: >
   LIBERO-Object, all 10 tasks, init states 0-9 (never in the visuomotor

@@ -3,8 +3,10 @@
 # population 10 for up to 50 generations from sigma0 = 0.1, and 50 evaluation
 # episodes per task for Random and Best. Sized for GPU machines: on a 2-core
 # CPU one episode with two cameras takes about a minute.
+# Version 2 (2026-12-16): the light is computed per pixel, an exact Gaussian on
+# the task surface, with its own shadow map; stock tessellation.
 name: eva-libero-v1
-version: 1
+version: 2
 seed: 20261214
 description: >
   The standard evabench protocol: Clean, Random and Best failure rates for

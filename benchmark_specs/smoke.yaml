@@ -1,7 +1,8 @@
 # The smoke benchmark: the whole protocol on a few tasks with tiny budgets,
 # so that it runs end to end in minutes on a 2-core machine without a GPU.
+# Version 2 (2026-12-16): the per-pixel Gaussian light; stock tessellation.
 name: eva-libero-smoke
-version: 1
+version: 2
 seed: 20261214
 description: >
   One task of LIBERO-Spatial and one of LIBERO-Object, two init states each,

@@ -31,8 +31,7 @@ def film(worker, record: dict[str, Any], spec) -> tuple[np.ndarray, bool]:
 
     job = job_from(record, spec)
     scene = worker.scene(job.suite, job.task)
-    light = getattr(scene.variations.get("illumination"), "light_id", None)
-    camera = SceneRenderer(scene.model, [FRAME_CAMERA], antialias=spec.render.antialias, additive_light=light)
+    camera = SceneRenderer(scene.model, [FRAME_CAMERA], antialias=spec.render.antialias, added_light=scene.added_light)
     every = max(1, record["steps"] // (FRAMES_PER_STRIP - 1))
     frames: list[np.ndarray] = []
 

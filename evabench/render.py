@@ -3,35 +3,39 @@
 Images are rendered with `mujoco.Renderer` after the physics step, so an image
 is a function of the sim state alone (robosuite's camera observables sample
 mid-step and are skipped). Collision geoms (group 0) are hidden, as robosuite
-does. Images come out upright: row 0 is the top of the picture.
-Boxes are drawn finely subdivided so that the spotlight's falloff shows.
+does. Images come out upright: row 0 is the top of the picture. The scene is
+drawn as stock LIBERO draws it (MuJoCo's default tessellation).
 
-The added light is rendered in a pass of its own and added to the image of the
-scene's own lighting, clipped at 255 as a camera saturates. MuJoCo's
-fixed-function lighting clamps the summed light of a surface at 1 before the
-texture; LIBERO's scenes are lit to that clamp almost everywhere, so a light
-added to the same pass would change almost nothing. Light adds linearly, so the
-two passes give the light's true contribution (geometry, falloff, occlusion,
-its own shadows), limited only by the camera's range.
+The added light is computed per pixel and added to the image of the scene's own
+lighting, clipped at 255 as a camera saturates. MuJoCo lights per vertex
+(fixed-function Gouraud shading), so a spot drawn by MuJoCo snaps to the
+vertices of a surface's render grid: about 25 cm apart on LIBERO-Object's floor.
+Instead, one more pass per camera, lit by an ambient light of 1 alone, gives each
+pixel's albedo (texture times colour) and depth; the depth gives the pixel's
+world point and normal, and the light's `gain` (falloff, Lambert term, and
+occlusion from a shadow map rendered from the light) scales the albedo. Adding
+it to the scene's own image, rather than lighting the same pass, also keeps the
+light visible where LIBERO's lights already reach MuJoCo's clamp of a surface's
+summed light at 1.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
+from typing import Protocol
 
 import mujoco
 import numpy as np
 
 from evabench.errors import UserError
 
-#: Boxes (the tables) are drawn as this many quads per edge of each face. MuJoCo
-#: lights per vertex, so with its default of 4 a spotlight's falloff is lost
-#: between vertices 25 cm apart; 32 resolves it at about 3 cm.
-BOX_SUBDIVISIONS = 32
-
 #: Camera names a policy may ask for, with the robosuite names they stand for.
 CAMERA_ALIASES = {"agentview": "agentview", "wrist": "robot0_eye_in_hand"}
+
+#: Side of the square depth map rendered from an added light for its shadows.
+SHADOW_MAP_SIZE = 256
 
 
 @dataclass(frozen=True)
@@ -47,6 +51,19 @@ class Camera:
         return CAMERA_ALIASES.get(self.name, self.name)
 
 
+class AddedLight(Protocol):
+    """A light evabench draws per pixel on top of the scene's own lighting."""
+
+    pos: np.ndarray
+    """World position of the light (m)."""
+    shadows: bool
+    shadow_fovy: float
+    """Opening angle (deg) of the shadow map looking straight down from `pos`: wide enough for all it lights."""
+
+    def gain(self, points: np.ndarray, normals: np.ndarray) -> np.ndarray:
+        """Light reaching world points (..., 3) with unit normals (..., 3), as a fraction of the albedo."""
+
+
 class SceneRenderer:
     """Renders a fixed set of cameras; one GL context per distinct image size."""
 
@@ -56,20 +73,19 @@ class SceneRenderer:
         cameras: Sequence[Camera],
         *,
         antialias: bool,
-        additive_light: int | None = None,
+        added_light: Callable[[], AddedLight | None] | None = None,
     ):
         self.model = model
-        self.additive_light = additive_light
+        self.added_light = added_light
         self.cameras = tuple(cameras)
         for cam in self.cameras:
             if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, cam.mujoco_name) < 0:
                 known = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_CAMERA, i) for i in range(model.ncam)]
                 raise UserError(f"unknown camera '{cam.name}' (known: {', '.join([*CAMERA_ALIASES, *known])})")
         model.vis.quality.offsamples = 4 if antialias else 0
-        model.vis.quality.numquads = BOX_SUBDIVISIONS
         for cam in self.cameras:
-            model.vis.global_.offheight = max(model.vis.global_.offheight, cam.height)
-            model.vis.global_.offwidth = max(model.vis.global_.offwidth, cam.width)
+            model.vis.global_.offheight = max(model.vis.global_.offheight, cam.height, SHADOW_MAP_SIZE)
+            model.vis.global_.offwidth = max(model.vis.global_.offwidth, cam.width, SHADOW_MAP_SIZE)
         self.option = mujoco.MjvOption()
         self.option.geomgroup[:] = 0
         self.option.geomgroup[1:3] = 1
@@ -80,33 +96,53 @@ class SceneRenderer:
                 self._renderers[size] = mujoco.Renderer(model, height=cam.height, width=cam.width)
 
     def render(self, data: mujoco.MjData) -> dict[str, np.ndarray]:
-        light = self.additive_light
-        if light is None or not self.model.light_active[light]:
-            return self._render_all(data)
-        m = self.model
-        active, headlight, emission = m.light_active.copy(), int(m.vis.headlight.active), m.mat_emission.copy()
-        try:
-            m.light_active[light] = 0
-            base = self._render_all(data)
-            m.light_active[:] = 0
-            m.light_active[light] = 1
-            m.vis.headlight.active = 0
-            m.mat_emission[:] = 0
-            added = self._render_all(data, skybox=False)
-        finally:
-            m.light_active[:] = active
-            m.vis.headlight.active = headlight
-            m.mat_emission[:] = emission
-        return {name: np.minimum(base[name].astype(np.uint16) + added[name], 255).astype(np.uint8) for name in base}
-
-    def _render_all(self, data: mujoco.MjData, *, skybox: bool = True) -> dict[str, np.ndarray]:
+        light = self.added_light() if self.added_light is not None else None
         images = {}
         for cam in self.cameras:
             renderer = self._renderers[(cam.height, cam.width)]
             renderer.update_scene(data, camera=cam.mujoco_name, scene_option=self.option)
-            renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = skybox
             images[cam.name] = renderer.render().copy()
+        if light is None:
+            return images
+        shadow = self._shadow_map(data, light) if light.shadows else None
+        for cam in self.cameras:
+            renderer = self._renderers[(cam.height, cam.width)]
+            albedo, points = self._albedo_and_points(renderer, data, cam)
+            gain = light.gain(points, surface_normals(points))
+            if shadow is not None:
+                gain = gain * shadow.lit(points)
+            lit = images[cam.name] + albedo * gain[..., None]
+            images[cam.name] = np.minimum(np.rint(lit), 255).astype(np.uint8)
         return images
+
+    def _albedo_and_points(
+        self, renderer: mujoco.Renderer, data: mujoco.MjData, cam: Camera
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Each pixel's albedo (H, W, 3, float in 0-255) and world point (H, W, 3) in an upright image."""
+        with _ambient_only(self.model):
+            renderer.update_scene(data, camera=cam.mujoco_name, scene_option=self.option)
+            renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = False
+            rgb, depth = _render_rgb_and_depth(renderer)
+        return rgb.astype(np.float64), world_points(renderer.scene, depth)
+
+    def _shadow_map(self, data: mujoco.MjData, light: AddedLight) -> ShadowMap:
+        m = self.model
+        key = (SHADOW_MAP_SIZE, SHADOW_MAP_SIZE)
+        if key not in self._renderers:
+            self._renderers[key] = mujoco.Renderer(m, height=SHADOW_MAP_SIZE, width=SHADOW_MAP_SIZE)
+        renderer = self._renderers[key]
+        view = mujoco.MjvCamera()
+        view.type = mujoco.mjtCamera.mjCAMERA_FREE
+        view.lookat[:] = np.asarray(light.pos) - (0.0, 0.0, 1.0)
+        view.distance, view.azimuth, view.elevation = 1.0, 0.0, -90.0
+        fovy = float(m.vis.global_.fovy)
+        try:
+            m.vis.global_.fovy = light.shadow_fovy
+            renderer.update_scene(data, camera=view, scene_option=self.option)
+            _, depth = _render_rgb_and_depth(renderer)
+        finally:
+            m.vis.global_.fovy = fovy
+        return ShadowMap(_GLView.of(renderer.scene, depth.shape), depth)
 
     def close(self) -> None:
         for renderer in self._renderers.values():
@@ -119,6 +155,130 @@ class SceneRenderer:
                 context.make_current()
             renderer.close()
         self._renderers.clear()
+
+
+@contextmanager
+def _ambient_only(model: mujoco.MjModel) -> Iterator[None]:
+    """The model lit by a white ambient light of 1 alone, so that a pixel's colour is its albedo."""
+    head = model.vis.headlight
+    saved = (model.light_active.copy(), model.mat_emission.copy(), int(head.active))
+    colours = (head.ambient.copy(), head.diffuse.copy(), head.specular.copy())
+    model.light_active[:] = 0
+    model.mat_emission[:] = 0
+    head.active, head.ambient[:], head.diffuse[:], head.specular[:] = 1, 1.0, 0.0, 0.0
+    try:
+        yield
+    finally:
+        model.light_active[:], model.mat_emission[:], head.active = saved
+        head.ambient[:], head.diffuse[:], head.specular[:] = colours
+
+
+def _render_rgb_and_depth(renderer: mujoco.Renderer) -> tuple[np.ndarray, np.ndarray]:
+    """One pass of the renderer's current scene: the upright colour image and metric depth along the view axis."""
+    context = getattr(renderer, "_gl_context", None)
+    if context is not None:
+        context.make_current()
+    rect, mjr = renderer._rect, renderer._mjr_context
+    rgb = np.empty((rect.height, rect.width, 3), dtype=np.uint8)
+    buffer = np.empty((rect.height, rect.width), dtype=np.float32)
+    mujoco.mjr_render(rect, renderer.scene, mjr)
+    mujoco.mjr_readPixels(rgb, buffer, rect, mjr)
+    glcam = renderer.scene.camera[0]
+    near, far = float(glcam.frustum_near), float(glcam.frustum_far)
+    # MuJoCo draws with a reversed depth range (near -> 1, far -> 0): invert its perspective mapping.
+    depth = near * far / (near + buffer.astype(np.float64) * (far - near))
+    return np.flipud(rgb), np.flipud(depth)
+
+
+@dataclass(frozen=True)
+class _GLView:
+    """A rendered view's pinhole: position, axes and the near plane's extent per unit of depth."""
+
+    pos: np.ndarray
+    right: np.ndarray
+    up: np.ndarray
+    forward: np.ndarray
+    half_width: float
+    half_height: float
+    centre: float
+    shape: tuple[int, int]
+
+    @classmethod
+    def of(cls, scene: mujoco.MjvScene, shape: tuple[int, int]) -> _GLView:
+        # A scene holds the two eyes of a stereo pair; a mono image is drawn from their midpoint.
+        glcam, other = scene.camera[0], scene.camera[1]
+        pos = (np.array(glcam.pos, dtype=np.float64) + np.array(other.pos, dtype=np.float64)) / 2
+        forward, up = np.array(glcam.forward, dtype=np.float64), np.array(glcam.up, dtype=np.float64)
+        near = float(glcam.frustum_near)
+        half_height = (glcam.frustum_top - glcam.frustum_bottom) / 2 / near
+        height, width = shape
+        half_width = glcam.frustum_width / near if glcam.frustum_width else half_height * width / height
+        return cls(
+            pos=pos,
+            right=np.cross(forward, up),
+            up=up,
+            forward=forward,
+            half_width=float(half_width),
+            half_height=float(half_height),
+            centre=float(glcam.frustum_center) / near,
+            shape=shape,
+        )
+
+
+def world_points(scene: mujoco.MjvScene, depth: np.ndarray) -> np.ndarray:
+    """World points (H, W, 3) seen by each pixel of an upright image of `scene`, from metric depth along its axis."""
+    view = _GLView.of(scene, depth.shape)
+    height, width = depth.shape
+    u = (2 * (np.arange(width) + 0.5) / width - 1) * view.half_width + view.centre
+    v = (1 - 2 * (np.arange(height) + 0.5) / height) * view.half_height
+    rays = view.forward + u[None, :, None] * view.right + v[:, None, None] * view.up
+    return view.pos + depth[..., None] * rays
+
+
+def surface_normals(points: np.ndarray) -> np.ndarray:
+    """Unit normals (H, W, 3) of the surface seen in each pixel, facing the camera.
+
+    From the differences to neighbouring pixels' points, taking on each axis the
+    neighbour nearer in space, so a pixel at an object's edge takes its normal
+    from its own surface, not across the gap to what lies behind.
+    """
+
+    def nearer_difference(axis: int) -> np.ndarray:
+        step = np.diff(points, axis=axis)
+        missing = np.full_like(np.take(step, [0], axis=axis), np.inf)  # no neighbour beyond the border
+        forward = np.concatenate([step, missing], axis=axis)
+        backward = np.concatenate([missing, step], axis=axis)
+        use_forward = np.linalg.norm(forward, axis=-1) <= np.linalg.norm(backward, axis=-1)
+        return np.where(use_forward[..., None], forward, backward)
+
+    down, across = nearer_difference(0), nearer_difference(1)
+    normals = np.cross(down, across)  # rows run down the image, columns to the right: this faces the camera
+    length = np.linalg.norm(normals, axis=-1, keepdims=True)
+    return np.divide(normals, length, out=np.zeros_like(normals), where=length > 0)
+
+
+@dataclass(frozen=True)
+class ShadowMap:
+    """Depth seen from an added light; a point farther than that depth is in shadow."""
+
+    view: _GLView
+    depth: np.ndarray
+    bias: float = 0.01
+
+    def lit(self, points: np.ndarray) -> np.ndarray:
+        """1 where the light reaches a world point, 0 where something nearer the light hides it."""
+        v = self.view
+        rel = points - v.pos
+        z = rel @ v.forward
+        safe = np.where(z > 1e-6, z, 1.0)
+        u = ((rel @ v.right) / safe - v.centre) / v.half_width
+        w = (rel @ v.up) / safe / v.half_height
+        height, width = v.shape
+        col = np.floor((u + 1) / 2 * width).astype(np.int64)
+        row = np.floor((1 - w) / 2 * height).astype(np.int64)
+        inside = (z > 1e-6) & (col >= 0) & (col < width) & (row >= 0) & (row < height)
+        seen = self.depth[np.clip(row, 0, height - 1), np.clip(col, 0, width - 1)]
+        return np.where(inside & (z > seen + self.bias * (1 + z)), 0.0, 1.0)
 
 
 def project(model: mujoco.MjModel, data: mujoco.MjData, camera: Camera, points: np.ndarray) -> np.ndarray:

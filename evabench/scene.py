@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import hashlib
 import xml.etree.ElementTree as ET
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -25,7 +25,7 @@ import numpy as np
 
 from evabench import suites as libero_suites
 from evabench.errors import UserError
-from evabench.render import Camera, SceneRenderer
+from evabench.render import AddedLight, Camera, SceneRenderer
 from evabench.seeding import derive_seed, isolated_global_rng
 from evabench.variations import Variation, make_variation
 
@@ -184,15 +184,20 @@ class LiberoScene:
         self.robot = self.env.robots[0]
         self._hand_body = self.model.body(self.robot.robot_model.eef_name).id
         self._substeps = int(round(self.env.control_timestep / self.env.model_timestep))
-        light = getattr(self.variations.get("illumination"), "light_id", None)
         self.renderer = (
-            SceneRenderer(self.model, cameras, antialias=antialias, additive_light=light) if cameras else None
+            SceneRenderer(self.model, cameras, antialias=antialias, added_light=self.added_light) if cameras else None
         )
         self.steps = 0
 
+    @property
+    def added_light(self) -> Callable[[], AddedLight | None] | None:
+        """What gives the light evabench draws in the current episode (the illumination variation's)."""
+        illumination = self.variations.get("illumination")
+        return illumination.light if illumination is not None else None
+
     @staticmethod
     def _needs_xml(variation: Variation) -> bool:
-        return variation.kind in ("illumination", "patch")
+        return variation.kind == "patch"
 
     def _fixture_poses(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         m = self.model

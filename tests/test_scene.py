@@ -102,8 +102,7 @@ def test_clean_reset_shows_no_light_and_no_patch(spatial_scene):
     after = scene.observe().images
     for name in before:
         assert np.array_equal(before[name], after[name])
-    light = scene.variations[LIGHT].light_id
-    assert scene.model.light_active[light] == 0
+    assert scene.variations[LIGHT].light() is None
 
 
 def test_euler_angles_follow_zyx_tait_bryan():

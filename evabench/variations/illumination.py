@@ -1,43 +1,62 @@
 """A spotlight above the table whose brightness on the table falls off as a Gaussian.
 
 Parameters (x, y, sigma, intensity): centre in table-top metres, spread in
-metres, and a dimensionless diffuse intensity (1 = a white light of unit
-diffuse colour). The light points straight down from `height` above the table.
+metres, and a dimensionless intensity (1 = at its centre the light adds the
+surface's own albedo once over). The light hangs `height` above the table and
+points straight down.
 
-Falloff. MuJoCo's spotlight scales its light by cos(theta)^e, theta the angle
-from its axis. For a point on the table at distance r from the centre,
-theta = atan(r / h) ~ r / h and cos(theta)^e ~ exp(-e theta^2 / 2)
-= exp(-r^2 / (2 sigma^2)) when e = (h / sigma)^2. So the exponent is
-(h / sigma)^2 (OpenGL caps it at 128, which is why the spec's sigma has a floor
-of h / sqrt(128)), and the cutoff is set at 3 sigma, where the Gaussian is at 1%.
-The Lambert factor cos(theta) of the table adds a slight extra falloff, under
-3% within one sigma for the default height.
+Falloff. A point whose direction from the light makes an angle theta with the
+light's axis receives exp(-tan(theta)^2 h^2 / (2 sigma^2)): on the table,
+tan(theta) = r / h for a point r from the centre, so the table receives exactly
+intensity * exp(-r^2 / (2 sigma^2)). A surface that is not horizontal receives
+that times (n . l) / (up . l), its Lambert factor relative to a horizontal
+surface at the same point (l the unit vector towards the light), so the sides of
+objects facing away from the light stay dark. No specular highlight.
 
-The light is drawn in a render pass of its own and added to the image (see
-evabench.render), because MuJoCo clamps a surface's summed light before the
-texture and LIBERO's own lights already reach that clamp. It never darkens.
+The light is computed per pixel and added to the image (see evabench.render):
+MuJoCo lights per vertex, which snaps a spot to the vertices of a surface's
+render grid (25 cm apart on LIBERO-Object's floor), and clamps a surface's summed
+light before the texture, which LIBERO's own lights already reach. It never
+darkens. With `shadows`, what stands between the light and a point hides it.
 """
 
 from __future__ import annotations
 
 import math
-import xml.etree.ElementTree as ET
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from evabench.variations.space import ParamSpace
 
-LIGHT_NAME = "evabench_light"
-MAX_EXPONENT = 128.0
 
+@dataclass(frozen=True)
+class Spotlight:
+    """The light of one episode, in world coordinates."""
 
-def spot_exponent(height: float, sigma: float) -> float:
-    return min(MAX_EXPONENT, (height / sigma) ** 2)
+    pos: np.ndarray
+    sigma: float
+    height: float
+    intensity: float
+    shadows: bool
 
+    @property
+    def shadow_fovy(self) -> float:
+        """The shadow map reaches 4 sigma from the centre on the table (the light there is 0.03% of its peak)."""
+        return min(160.0, 2 * math.degrees(math.atan(4 * self.sigma / self.height)))
 
-def spot_cutoff_deg(height: float, sigma: float) -> float:
-    return min(89.0, math.degrees(math.atan(3.0 * sigma / height)))
+    def gain(self, points: np.ndarray, normals: np.ndarray) -> np.ndarray:
+        towards = self.pos - points
+        distance = np.linalg.norm(towards, axis=-1)
+        unit = towards / np.maximum(distance, 1e-9)[..., None]
+        up = unit[..., 2]  # cos(theta): the light points straight down
+        above = up > 1e-3
+        safe = np.where(above, up, 1.0)
+        tan2 = (1 - safe**2) / safe**2
+        falloff = np.exp(-tan2 * (self.height / self.sigma) ** 2 / 2)
+        facing = np.maximum(np.einsum("...i,...i->...", normals, unit), 0.0) / safe
+        return np.where(above, self.intensity * falloff * facing, 0.0)
 
 
 class Illumination:
@@ -46,49 +65,24 @@ class Illumination:
     def __init__(self, settings: Any):
         self.settings = settings
         self.space = ParamSpace.from_bounds(settings.params)
-        self.light_id = -1
+        self.current: Spotlight | None = None
 
-    def extend_xml(self, root: ET.Element, scene: Any) -> None:
-        worldbody = root.find("worldbody")
-        ET.SubElement(
-            worldbody,
-            "light",
-            name=LIGHT_NAME,
-            type="spot",
-            mode="fixed",
-            pos="0 0 3",
-            dir="0 0 -1",
-            castshadow="true" if self.settings.shadows else "false",
-            diffuse="0 0 0",
-            specular="0 0 0",
-            ambient="0 0 0",
-            attenuation="1 0 0",
-            active="false",
-        )
+    def extend_xml(self, root: Any, scene: Any) -> None:
+        """Nothing to add: the light is drawn by evabench's renderer, not by MuJoCo."""
 
     def bind(self, scene: Any) -> None:
-        import mujoco
-
-        self.light_id = mujoco.mj_name2id(scene.model, mujoco.mjtObj.mjOBJ_LIGHT, LIGHT_NAME)
+        """Nothing to look up in the compiled model."""
 
     def clear(self, scene: Any) -> None:
-        scene.model.light_active[self.light_id] = 0
+        self.current = None
+
+    def light(self) -> Spotlight | None:
+        """The light of the episode under way, or None when it has none."""
+        return self.current
 
     def apply(self, scene: Any, values: np.ndarray) -> dict[str, Any]:
         x, y, sigma, intensity = (float(v) for v in values)
         h = self.settings.height
-        m, i = scene.model, self.light_id
-        m.light_pos[i] = scene.table.to_world(x, y, h)
-        m.light_dir[i] = (0.0, 0.0, -1.0)
-        m.light_exponent[i] = spot_exponent(h, sigma)
-        m.light_cutoff[i] = spot_cutoff_deg(h, sigma)
-        m.light_diffuse[i] = (intensity, intensity, intensity)
-        m.light_specular[i] = (0.2 * intensity,) * 3
-        m.light_castshadow[i] = 1 if self.settings.shadows else 0
-        m.light_active[i] = 1
-        scene.forward()
-        return {
-            "light_pos": [float(v) for v in m.light_pos[i]],
-            "exponent": float(m.light_exponent[i]),
-            "cutoff_deg": float(m.light_cutoff[i]),
-        }
+        pos = np.asarray(scene.table.to_world(x, y, h), dtype=np.float64)
+        self.current = Spotlight(pos=pos, sigma=sigma, height=h, intensity=intensity, shadows=self.settings.shadows)
+        return {"light_pos": [float(v) for v in pos], "falloff": "gaussian"}
