@@ -10,6 +10,7 @@ which the light falls to half its peak must be sigma * sqrt(2 ln 2) within 15%.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import mujoco
@@ -69,6 +70,7 @@ class SurfaceProbe:
             points[candidates, 2]
         )  # the visible surface (LIBERO-10's table is drawn below its collision box)
         self.surface = candidates & (np.abs(points[..., 2] - level) < 0.002)
+        self.points = points
         self.xy = points[..., :2] - scene.table.origin[:2]
         for g in np.unique(geoms[self.surface]):
             m.geom_matid[g] = -1
@@ -144,3 +146,44 @@ def test_brightness_rises_with_intensity(probe):
     assert peaks[0] < peaks[1] < peaks[2], peaks
     # the grey surface's albedo is 127.5 levels: the peak adds intensity x albedo
     assert peaks[2] == pytest.approx(0.8 * 127.5, abs=3)
+
+
+@pytest.mark.slow
+def test_shadows_fall_where_rays_to_the_light_are_blocked(smoke_spec):
+    """With shadows, a surface point is dark exactly when a ray from it to the light meets a geom.
+
+    The rays are cast by MuJoCo's own `mj_ray` against the drawn geoms, not through evabench's shadow map.
+    """
+    settings = dataclasses.replace(smoke_spec.variations["illumination"], shadows=True)
+    cameras = [Camera("agentview", SIZE, SIZE)]
+    with LiberoScene("libero_object", 0, variations=[settings], cameras=cameras) as scene:
+        probe = SurfaceProbe(scene)
+        illumination = scene.variations["illumination"]
+        m, d = scene.model, scene.data
+        target = scene.env.obj_body_id[scene.task.target_object] if scene.task.target_object else None
+        x, y = (d.xpos[target][:2] - scene.table.origin[:2]) if target is not None else (0.0, 0.0)
+        params = [float(x) + 0.1, float(y), 0.15, 0.8]  # beside the object: its shadow falls on the floor
+        shadowed = probe.image(params) - probe.clean
+        illumination.settings = dataclasses.replace(settings, shadows=False)
+        unshadowed = probe.image(params) - probe.clean
+        illumination.settings = settings
+        scene.reset(0, "illumination", params)
+        light = illumination.light().pos
+
+    lit = probe.surface & (unshadowed > 20)
+    groups = np.zeros(6, dtype=np.uint8)
+    groups[1:3] = 1  # the drawn geoms, as the cameras show them
+    blocked = np.zeros_like(lit)
+    for r, c in zip(*np.nonzero(lit), strict=True):
+        start = probe.points[r, c] + (0.0, 0.0, 0.002)
+        towards = light - start
+        reach = np.linalg.norm(towards)
+        hit = mujoco.mj_ray(m, d, start, towards / reach, groups, 1, -1, np.zeros(1, np.int32))
+        blocked[r, c] = 0 <= hit < reach
+    assert blocked.sum() >= 50, "the object should shadow some of the lit floor"
+    dark = shadowed < 0.3 * unshadowed
+    assert (dark & blocked).sum() >= 0.9 * blocked.sum(), "points whose ray to the light is blocked should be dark"
+    open_ = lit & ~blocked
+    same = np.abs(shadowed - unshadowed) <= 2
+    assert (same & open_).sum() >= 0.97 * open_.sum(), "points that see the light should be lit as without shadows"
+    assert (shadowed <= unshadowed + 1).all(), "a shadow only ever removes light"
