@@ -2,10 +2,8 @@
 # bar the learned reference policy is held to. Init states 0-9 and 40-49 are
 # the ones its demonstrations never used (scripts/train_visuomotor.sh records
 # 10-39), so every episode here starts from a scene it has not seen.
-# Version 2 (2026-12-16): scenes drawn with MuJoCo's stock tessellation, as
-# LIBERO draws them (version 1 subdivided boxes 32x32 for the light).
 name: eva-libero-lite-clean
-version: 2
+version: 1
 seed: 20261214
 description: >
   LIBERO-Object, all 10 tasks, 20 init states each, clean scenes only.

@@ -4,8 +4,8 @@
 # eva-libero-v1; smaller searches, no shadows, no anti-aliasing.
 # Version 2 (2026-12-16): the light is computed per pixel, an exact Gaussian on
 # the task surface (version 1's spot snapped to the floor's 25 cm render grid,
-# so its illumination rows did not measure this light), and scenes are drawn
-# with MuJoCo's stock tessellation as LIBERO draws them.
+# so its illumination rows did not measure this light). Scenes without the
+# light draw exactly as in version 1.
 name: eva-libero-lite
 version: 2
 seed: 20261214

@@ -4,7 +4,7 @@
 # episodes per task for Random and Best. Sized for GPU machines: on a 2-core
 # CPU one episode with two cameras takes about a minute.
 # Version 2 (2026-12-16): the light is computed per pixel, an exact Gaussian on
-# the task surface, with its own shadow map; stock tessellation.
+# the task surface, with its own shadow map.
 name: eva-libero-v1
 version: 2
 seed: 20261214

@@ -1,6 +1,6 @@
 # The smoke benchmark: the whole protocol on a few tasks with tiny budgets,
 # so that it runs end to end in minutes on a 2-core machine without a GPU.
-# Version 2 (2026-12-16): the per-pixel Gaussian light; stock tessellation.
+# Version 2 (2026-12-16): the light computed per pixel, an exact Gaussian.
 name: eva-libero-smoke
 version: 2
 seed: 20261214

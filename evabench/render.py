@@ -3,8 +3,7 @@
 Images are rendered with `mujoco.Renderer` after the physics step, so an image
 is a function of the sim state alone (robosuite's camera observables sample
 mid-step and are skipped). Collision geoms (group 0) are hidden, as robosuite
-does. Images come out upright: row 0 is the top of the picture. The scene is
-drawn as stock LIBERO draws it (MuJoCo's default tessellation).
+does. Images come out upright: row 0 is the top of the picture.
 
 The added light is computed per pixel and added to the image of the scene's own
 lighting, clipped at 255 as a camera saturates. MuJoCo lights per vertex
@@ -33,6 +32,11 @@ from evabench.errors import UserError
 
 #: Camera names a policy may ask for, with the robosuite names they stand for.
 CAMERA_ALIASES = {"agentview": "agentview", "wrist": "robot0_eye_in_hand"}
+
+#: Boxes (the tables) are drawn as this many quads per edge of each face, as before the light was drawn per
+#: pixel (MuJoCo's default is 4): the committed results' clean images stay bit for bit what they were, and
+#: LIBERO's own render differs from it by under a level on average (tests/test_fidelity.py).
+BOX_SUBDIVISIONS = 32
 
 #: Side of the square depth map rendered from an added light for its shadows.
 SHADOW_MAP_SIZE = 256
@@ -83,6 +87,7 @@ class SceneRenderer:
                 known = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_CAMERA, i) for i in range(model.ncam)]
                 raise UserError(f"unknown camera '{cam.name}' (known: {', '.join([*CAMERA_ALIASES, *known])})")
         model.vis.quality.offsamples = 4 if antialias else 0
+        model.vis.quality.numquads = BOX_SUBDIVISIONS
         for cam in self.cameras:
             model.vis.global_.offheight = max(model.vis.global_.offheight, cam.height, SHADOW_MAP_SIZE)
             model.vis.global_.offwidth = max(model.vis.global_.offwidth, cam.width, SHADOW_MAP_SIZE)
