@@ -71,6 +71,17 @@ class Server:
                 return int(line.split(" on ws://127.0.0.1:")[1].split()[0])
         return None
 
+    def stop(self):
+        """SIGSTOP the server and wait until it is stopped (the signal is delivered asynchronously)."""
+        self.proc.send_signal(signal.SIGSTOP)
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline:
+            with open(f"/proc/{self.proc.pid}/stat") as stat:
+                if stat.read().rsplit(")", 1)[1].split()[0] in ("T", "t"):
+                    return
+            time.sleep(0.01)
+        pytest.fail("the server did not stop")
+
     def kill(self):
         if self.proc.poll() is None:
             self.proc.send_signal(signal.SIGCONT)
@@ -305,7 +316,7 @@ def test_a_frozen_server_times_out_instead_of_hanging():
     try:
         remote = RemotePolicy(port=frozen.port, **{**FAST, "reply_timeout": 1.5})
         remote.reset(CTX[0])
-        frozen.proc.send_signal(signal.SIGSTOP)
+        frozen.stop()
         began = time.monotonic()
         with pytest.raises(RemoteTimeout, match=r"no reply from the policy server at ws://127.0.0.1:\d+ within 1.5 s"):
             remote.act(fake_observation())

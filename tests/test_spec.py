@@ -230,18 +230,25 @@ def test_the_builder_refuses_non_finite_numbers_too(tmp_path):
 
 def test_yaml_anchors_deep_nesting_and_duplicate_keys_are_refused_with_their_field(tmp_path):
     text = SMOKE.read_text()
+    lines = text.splitlines()
+
+    def line(start: str) -> int:
+        return next(i for i, row in enumerate(lines, 1) if row.startswith(start))
+
+    seed, population, clean = line("seed:"), line("    population:"), line("  clean:")
     cases = {
         "alias": (text.replace("seed: 20261214", "seed: &s 20261214\nversion_again: *s"),
-                  "alias.yaml: seed: YAML anchors and aliases (&, *) are not allowed (line 5, column 7)"),
+                  f"alias.yaml: seed: YAML anchors and aliases (&, *) are not allowed (line {seed}, column 7)"),
         "deep": (text.replace("seed: 20261214", "seed: " + "[" * 1000 + "]" * 1000),
                  "deep.yaml: seed[0][0][0][0][0]...(23 more)[0][0][0]: nested deeper than 32 levels "
-                 "(line 5, column 38)"),
+                 f"(line {seed}, column 38)"),
         "dup": (text.replace("    population: 4\n", "    population: 4\n    population: 40\n"),
-                "dup.yaml: protocol.optimized.population: duplicate key (line 56; first at line 55)"),
+                f"dup.yaml: protocol.optimized.population: duplicate key "
+                f"(line {population + 1}; first at line {population})"),
         "intkey": (text.replace("  clean: {enabled: true}", "  clean: {enabled: true}\n  7: x"),
-                   "intkey.yaml: protocol.7: a key must be a string; quote it (line 52, column 3)"),
+                   f"intkey.yaml: protocol.7: a key must be a string; quote it (line {clean + 1}, column 3)"),
         "bigint": (text.replace("seed: 20261214", "seed: " + "9" * 5000),
-                   "bigint.yaml: seed: an integer of 5000 digits is too long (line 5, column 7)"),
+                   f"bigint.yaml: seed: an integer of 5000 digits is too long (line {seed}, column 7)"),
         "huge": (text + "#" * (1 << 20), "huge.yaml: larger than 256 KiB; a spec or submission is a few KiB"),
     }  # fmt: skip
     for name, (bad, expected) in cases.items():

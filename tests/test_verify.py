@@ -124,10 +124,11 @@ def test_add_result_accepts_only_a_verified_run(finished, copy, tmp_path):
     def add(run):
         return subprocess.run(
             [sys.executable, "-m", "evabench.cli", "add-result", str(run), "--submission", str(GOOD),
-             "--results", str(tmp_path / "results"), "--sample", "1"],
+             "--results", str(tmp_path / "results"), "--sample", "1", "--partial"],
             capture_output=True, text=True, cwd=REPO,
         )  # fmt: skip
 
+    # the fixture ran the tiny spec with --only variation=patch: a partial result, added only when asked
     ok = add(finished)
     assert ok.returncode == 0, ok.stdout + ok.stderr
     assert (tmp_path / "results" / "tiny" / "good" / "summary.json").is_file()
