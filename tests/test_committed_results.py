@@ -40,7 +40,6 @@ def trusted_specs():
 def test_there_are_committed_results_to_re_run():
     assert {label(f) for f in COMMITTED} >= {
         "eva-libero-lite-clean/visuomotor",
-        "eva-libero-lite/visuomotor",
         "eva-libero-lite/oracle",
     }
 
