@@ -455,20 +455,22 @@ def run_benchmark(
         if progress:
             torn = f", dropped {dropped} torn line" if dropped else ""
             print(f"resuming {out}: {len(done)} episodes recorded{torn}")
-    else:
-        if (out / resuming.MANIFEST).exists() or (episodes_path.exists() and episodes_path.stat().st_size > 0):
-            raise UserError(f"{out} already holds a run; continue it with --resume or choose another --out")
+    elif (out / resuming.MANIFEST).exists() or (episodes_path.exists() and episodes_path.stat().st_size > 0):
+        raise UserError(f"{out} already holds a run; continue it with --resume or choose another --out")
+    config = WorkerConfig(spec_path=Path(spec_path).resolve(), submission_path=submission.folder)
+    # The executor first: one that refuses the policy (or a missing Ray) leaves no run folder behind.
+    pool = make_executor(executor, config, workers, address)
+    if not resume:
         try:
             out.mkdir(parents=True, exist_ok=True)
             resuming.write_manifest(out, manifest)
         except OSError as exc:
+            pool.close()
             raise UserError(f"cannot write the run folder {out}: {exc.strerror or exc}") from None
     campaign = Campaign(spec, selection, done=done)
     total = campaign.upper_bound()
     if progress:
         print(f"{spec.name} v{spec.version} ({spec.hash[:12]}) x {submission.name}: up to {total} episodes")
-    config = WorkerConfig(spec_path=Path(spec_path).resolve(), submission_path=submission.folder)
-    pool = make_executor(executor, config, workers, address)
     writer = rec.RecordWriter(episodes_path)
     display = Progress(total, already=len(done)) if progress else None
 

@@ -46,10 +46,16 @@ def test_a_stateful_policy_gives_the_same_episodes_batched_and_one_at_a_time(tmp
     assert len({r["actions_sha256"] for r in local.values()}) == len(local)
 
 
-def test_the_batched_executor_refuses_an_act_batch_without_tasks(submission_for):
-    config = WorkerConfig(spec_path=SPEC, submission_path=submission_for("tests.plugins.stateful:OldStatefulPolicy"))
-    with pytest.raises(UserError, match=r"refuses 'sub': act_batch\(observations\) cannot tell its episodes apart"):
+def test_the_batched_executor_refuses_an_act_batch_without_tasks(submission_for, tmp_path):
+    old = submission_for("tests.plugins.stateful:OldStatefulPolicy")
+    config = WorkerConfig(spec_path=SPEC, submission_path=old)
+    refused = r"refuses 'sub': act_batch\(observations\) cannot tell its episodes apart"
+    with pytest.raises(UserError, match=refused):
         make_executor("batched", config)
+    out = tmp_path / "run"
+    with pytest.raises(UserError, match=refused):
+        run_benchmark(SPEC, old, out, executor="batched")
+    assert not out.exists()  # a refused run leaves no folder to --resume or clear away
 
 
 def test_each_batched_episode_is_reset_with_its_key_and_its_own_slot(submission_for):
