@@ -124,10 +124,14 @@ class SceneRenderer:
         self, renderer: mujoco.Renderer, data: mujoco.MjData, cam: Camera
     ) -> tuple[np.ndarray, np.ndarray]:
         """Each pixel's albedo (H, W, 3, float in 0-255) and world point (H, W, 3) in an upright image."""
-        with _ambient_only(self.model):
-            renderer.update_scene(data, camera=cam.mujoco_name, scene_option=self.option)
-            renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = False
-            rgb, depth = _render_rgb_and_depth(renderer)
+        skybox = renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SKYBOX]
+        try:
+            with _ambient_only(self.model):
+                renderer.update_scene(data, camera=cam.mujoco_name, scene_option=self.option)
+                renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = False
+                rgb, depth = _render_rgb_and_depth(renderer)
+        finally:
+            renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = skybox  # flags outlive update_scene
         return rgb.astype(np.float64), world_points(renderer.scene, depth)
 
     def _shadow_map(self, data: mujoco.MjData, light: AddedLight) -> ShadowMap:

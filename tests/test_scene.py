@@ -97,7 +97,9 @@ def test_clean_reset_shows_no_light_and_no_patch(spatial_scene):
     scene.reset(1)
     before = scene.observe().images
     scene.reset(1, LIGHT, [0.0, 0.0, 0.2, 2.0])
+    scene.observe()  # a lit frame's extra pass leaves nothing behind (render flags outlive update_scene)
     scene.reset(1, "patch", [0.0, 0.0])
+    scene.observe()
     scene.reset(1)
     after = scene.observe().images
     for name in before:
