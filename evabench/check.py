@@ -184,7 +184,8 @@ def _check_batch(policy, scene, suite, task, init, steps, timeout, report) -> No
             how = "alone" if one.error else "batched"
             report.add(FAIL, "batch", f"episode {k + 1} ({described[k]}) {how}: {one.error or batched.error}")
             return
-    differing = [k for k, (a, b) in enumerate(zip(alone, together, strict=True)) if not _same(a.actions, b.actions)]
+    pairs = enumerate(zip(alone, together, strict=True))
+    differing = [k for k, (a, b) in pairs if not np.array_equal(a.actions, b.actions)]
     n = len(plan)
     if not differing:
         if takes_tasks:
@@ -216,10 +217,6 @@ def _check_batch(policy, scene, suite, task, init, steps, timeout, report) -> No
         )  # fmt: skip
     else:
         report.add(WARN, "batch", f"{what} (declared stochastic)")
-
-
-def _same(a: np.ndarray, b: np.ndarray) -> bool:
-    return a.shape == b.shape and np.array_equal(a, b)
 
 
 class _WithoutTasks:

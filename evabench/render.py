@@ -183,7 +183,10 @@ def _ambient_only(model: mujoco.MjModel) -> Iterator[None]:
 
 
 def _render_rgb_and_depth(renderer: mujoco.Renderer) -> tuple[np.ndarray, np.ndarray]:
-    """One pass of the renderer's current scene: the upright colour image and metric depth along the view axis."""
+    """One pass of the renderer's current scene: the upright colour image and metric depth along the view axis.
+
+    `mujoco.Renderer.render` reads either buffer, so both from it would cost a second pass of the scene.
+    """
     context = getattr(renderer, "_gl_context", None)
     if context is not None:
         context.make_current()
