@@ -275,6 +275,7 @@ class Campaign:
             "candidate": job.candidate,
             "index": job.index,
             "seed": job.seed,
+            "instruction": libero_suites.task_info(job.suite, job.task).instruction,
             "max_steps": job.max_steps,
             "wait_steps": job.wait_steps,
             "params_normalized": list(job.z) if job.z is not None else None,

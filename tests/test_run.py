@@ -67,6 +67,16 @@ def test_records_carry_what_reruns_and_plots_need(tiny_run):
     assert all(r["applied"]["object"] == "akita_black_bowl_1" and "pose_settled" in r["applied"] for r in rotated)
 
 
+def test_each_record_names_the_instruction_the_policy_got_which_is_liberos_own(tiny_run):
+    from libero.libero import benchmark
+
+    out, _ = tiny_run
+    records = list(rec.read_records(out / "episodes.jsonl"))
+    for r in records:
+        task = benchmark.get_benchmark_dict()[r["suite"]]().get_task(r["task"])
+        assert r["instruction"] == task.language, r["key"]  # the same under every variation: no ids leak into it
+
+
 def test_summary_logs_each_generation_and_the_final_distribution(tiny_run):
     _, summary = tiny_run
     searches = {(s["variation"]): s for s in summary["searches"]}
