@@ -1,18 +1,20 @@
 """`evabench serve SUBMISSION`: any evabench policy behind openpi's websocket protocol.
 
 The server speaks what openpi's `WebsocketPolicyServer` speaks, so openpi's
-client (`openpi_client.websocket_client_policy.WebsocketClientPolicy`) and
-evabench's `RemotePolicy` can both use it:
+client (`openpi_client.websocket_client_policy.WebsocketClientPolicy`, with or
+without its `ActionChunkBroker`) and evabench's `RemotePolicy` can both use it:
 
 - on connect it sends its metadata: `{"server": "evabench", "protocol": 1,
   "policy": <submission name>, "cameras": [...], "proprio": ..., "execute_steps": ...,
   "deterministic": ..., "image_orientation": <the default it assumes>}`;
 - each binary message is an observation dict in openpi's LIBERO keys
   ("observation/image", "observation/wrist_image", "observation/state", "prompt");
-  the reply is `{"actions": float64 (k, 7) or (7,), "server_timing": {"infer_ms": ...}}`;
+  the reply is `{"actions": float64 (k, 7), "server_timing": {"infer_ms": ...}}`,
+  always a chunk: a policy that returns one action (7,) is served as (1, 7);
 - a failure (a malformed observation, a policy that raises or returns a bad
-  action) is answered with its traceback as a text frame, then the connection is
-  closed with code 1011, as openpi's server does; the server itself goes on.
+  action) is answered with one line of text naming the problem (never the
+  server's traceback, which only the server's own log shows), then the
+  connection is closed with code 1011, as openpi's server does; the server goes on.
 - `GET /healthz` answers 200.
 
 Episodes. A policy is reset (`policy.reset(TaskContext)`) when an episode starts:
@@ -20,20 +22,30 @@ Episodes. A policy is reset (`policy.reset(TaskContext)`) when an episode starts
   objects, fixtures, episode}` (RemotePolicy sends it on its own at reset, answered with
   `{"evabench/ack": "reset"}`, and with the first observation after a reconnection);
 - otherwise, for plain openpi clients, on a connection's first observation and
-  whenever its "prompt" changes. Their context is the prompt alone (suite "",
-  task_id -1, no goal, seed 0). openpi's client has no way to mark an episode
-  boundary with an unchanged prompt, so a stateful policy should be driven by
-  RemotePolicy, or a new connection per episode.
-One policy instance serves every connection, one call at a time; when calls of
-two connections interleave, the policy is reset to the caller's episode before
-it acts, so concurrent clients are right only for policies without memory.
+  whenever its "prompt" changes. openpi's `WebsocketClientPolicy.reset()` sends
+  nothing, so all such a policy learns is the prompt: its reset gets
+  `TaskContext(suite="", task_id=-1, instruction=<the prompt>, goal=(), seed=0,
+  objects=(), fixtures=(), episode="", slot=<the connection's slot>)`, no suite,
+  task or seed. An episode boundary with an unchanged prompt cannot be marked,
+  so a stateful policy should be driven by RemotePolicy, or a new connection per episode.
+Each live connection has a slot of its own (`TaskContext.slot`, the lowest one
+free; a closed connection's slot is reused), so episodes served at once never
+share one. One policy instance serves every connection, one call at a time. A
+policy with `act_batch(observations, tasks)` is asked `act_batch([observation],
+[task])`, so it acts with the caller's episode state, kept by slot as the batch
+contract says (see `evabench.policy`), and concurrent clients are right for it.
+A policy with `act` alone cannot be told whose call it is: when calls of two
+connections interleave, it is reset to the caller's episode before it acts, so
+concurrent clients are right only for policies without memory.
 
 Observations. Images are turned upright from the orientation the message names
 (`"evabench/image_orientation"`) or, without one, from the server's default
 (`openpi`: what openpi's LIBERO clients send, see `evabench.policies.remote`),
-and resized (bilinear) to the sizes the policy declares when they differ. Float
-images in [0, 1] and channel-first images are accepted, as openpi's LIBERO
-policy accepts them. The proprio is `"evabench/proprio"` when present (exact);
+and resized (bilinear) to the sizes the policy declares when they differ.
+Channel-first images are accepted, and float images in [0, 1], converted as
+openpi-client's `convert_to_uint8` does (`(255 * x).astype(uint8)`); a float image
+with values outside [0, 1] (one in [0, 255], say) is refused, never wrapped: send
+those as uint8. The proprio is `"evabench/proprio"` when present (exact);
 otherwise it is rebuilt from the 8-D state: eef_pos, eef_quat (robosuite's hand
 quaternion), grip_quat (the grip site's, from the hand's) and gripper_qpos;
 joint_pos and joint_vel are then absent. Privileged policies cannot be served: the
@@ -43,6 +55,7 @@ protocol carries no object state.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import itertools
 import signal
 import sys
@@ -56,7 +69,7 @@ from typing import Any
 import numpy as np
 
 from evabench import wire
-from evabench.errors import UserError
+from evabench.errors import UserError, clip
 from evabench.policies.remote import (
     ACK_KEY,
     IMAGE_KEYS,
@@ -74,10 +87,17 @@ from evabench.policies.remote import (
     resize,
     task_from_wire,
 )
-from evabench.policy import TaskContext, as_action_chunk
+from evabench.policy import TaskContext, act_batch_takes_tasks, as_action_chunk
 from evabench.scene import Observation
 
 DEFAULT_PORT = 8000
+
+#: Longest error line sent to a client.
+ERROR_LIMIT = 500
+
+
+class ServeError(Exception):
+    """A message the server cannot answer; its text is the one line the client is sent."""
 
 
 @dataclass
@@ -85,9 +105,13 @@ class _Session:
     """One connection's view of the episode it is in."""
 
     id: int
+    slot: int = 0
+    """Its place among the live connections (TaskContext.slot), no two alike."""
     task: TaskContext | None = None
     episode: int = 0
     prompt: str | None = None
+    reset_for: int = 0
+    """The episode the policy was last reset for in this session's slot (0: none yet)."""
 
 
 class PolicyServer:
@@ -124,8 +148,12 @@ class PolicyServer:
             "deterministic": bool(interface.deterministic),
             "image_orientation": image_orientation,
         }
+        self.by_slot = hasattr(policy, "act_batch") and act_batch_takes_tasks(policy)
+        """Whether the policy keeps each episode's state by slot (act_batch with tasks), so calls may interleave."""
         self._lock = threading.Lock()
         self._ids = itertools.count(1)
+        self._slots: set[int] = set()
+        self._slots_lock = threading.Lock()
         self._owner: tuple[int, int] | None = None
         """(session, episode) the policy was last reset for."""
         self._server = None
@@ -164,35 +192,65 @@ class PolicyServer:
 
     # -- one connection
 
+    def open_session(self) -> _Session:
+        """A session for a new connection, in the lowest slot no live connection holds."""
+        with self._slots_lock:
+            slot = next(i for i in itertools.count() if i not in self._slots)
+            self._slots.add(slot)
+        return _Session(next(self._ids), slot)
+
+    def close_session(self, session: _Session) -> None:
+        with self._slots_lock:
+            self._slots.discard(session.slot)
+
     def _handle(self, ws) -> None:
         from websockets.exceptions import ConnectionClosed
         from websockets.frames import CloseCode
 
-        session = _Session(next(self._ids))
+        session = self.open_session()
         peer = _peer(ws)
-        self.log(f"connection {session.id} from {peer} opened")
+        self.log(f"connection {session.id} from {peer} opened (slot {session.slot})")
         try:
             ws.send(wire.packb(self.metadata))
             for message in ws:
                 try:
-                    if isinstance(message, str):
-                        raise ValueError("expected a binary msgpack message, got text")
-                    reply = self.answer(session, wire.unpackb(message))
+                    reply = self.answer(session, message)
                 except Exception as exc:
-                    self.log(f"connection {session.id}: {type(exc).__name__}: {exc}")
-                    ws.send(traceback.format_exc())
-                    ws.close(CloseCode.INTERNAL_ERROR, "Internal server error. Traceback included in previous frame.")
+                    reason = self.refusal(session, exc)
+                    ws.send(reason)
+                    ws.close(CloseCode.INTERNAL_ERROR, "Internal server error. The reason is in the previous frame.")
                     return
                 ws.send(wire.packb(reply))
         except ConnectionClosed:
             pass
         finally:
+            self.close_session(session)
             self.log(f"connection {session.id} from {peer} closed")
 
-    def answer(self, session: _Session, request: Any) -> dict[str, Any]:
-        """The reply to one message of `session`'s connection."""
+    def refusal(self, session: _Session, exc: Exception) -> str:
+        """The one line a client is sent for `exc`; a traceback goes to the server's log only."""
+        ours = isinstance(exc, ServeError | ValueError)  # worded for the client; the rest are our own faults
+        reason = str(exc) if ours else f"{type(exc).__name__}: {exc}"
+        cause = exc.__cause__ if isinstance(exc, ServeError) else None if ours else exc
+        if cause is not None:  # the policy's exception, or ours: its traceback is for the server's operator
+            self.log("".join(traceback.format_exception(cause)).rstrip())
+        reason = clip(reason, ERROR_LIMIT)
+        self.log(f"connection {session.id}: refused: {reason}")
+        return reason
+
+    def answer(self, session: _Session, message: bytes | str | Any) -> dict[str, Any]:
+        """The reply to one message of `session`'s connection (raw bytes, or already decoded)."""
+        if isinstance(message, str):
+            raise ServeError("expected a binary msgpack message, got text")
+        if isinstance(message, bytes | bytearray | memoryview):
+            try:
+                request = wire.unpackb(message)
+            except Exception as exc:
+                raise ServeError(f"the message is not msgpack: {type(exc).__name__}: {exc}") from None
+        else:
+            request = message
         if not isinstance(request, dict):
-            raise ValueError(f"expected a dict, got {type(request).__name__}")
+            raise ServeError(f"expected a dict, got {type(request).__name__}")
         if RESET_KEY in request:
             self._start_episode(session, task_from_wire(request[RESET_KEY]))
         elif PROMPT_KEY in request and (session.task is None or request[PROMPT_KEY] != session.prompt):
@@ -208,25 +266,46 @@ class PolicyServer:
         with self._lock:
             self._ensure_reset(session)
             began = time.monotonic()
-            value = self.policy.act(observation)
+            try:
+                if self.by_slot:
+                    replies = self.policy.act_batch([observation], [session.task])
+                    if len(replies) != 1:
+                        raise ValueError(f"act_batch returned {len(replies)} actions for 1 observation")
+                    value = replies[0]
+                else:
+                    value = self.policy.act(observation)
+            except Exception as exc:
+                raise ServeError(f"the policy raised {type(exc).__name__}: {exc}") from exc
             infer_ms = (time.monotonic() - began) * 1000
-        as_action_chunk(value)  # the episode loop's checks: shape (7,) or (k, 7), finite
-        return {"actions": np.asarray(value, dtype=np.float64), "server_timing": {"infer_ms": infer_ms}}
+        try:
+            actions = as_action_chunk(value)  # the episode loop's checks: shape (7,) or (k, 7), finite
+        except ValueError as exc:
+            raise ServeError(f"the policy returned a bad action: {exc}") from None
+        return {"actions": actions, "server_timing": {"infer_ms": infer_ms}}
 
     def _start_episode(self, session: _Session, task: TaskContext) -> None:
-        session.task = task
+        session.task = dataclasses.replace(task, slot=session.slot)  # the wire's slot is the client's, not ours
         session.prompt = task.instruction
         session.episode += 1
         where = f"{task.suite} task {task.task_id}, seed {task.seed}" if task.suite else "from the prompt"
         self.log(f"connection {session.id}: episode {session.episode}: '{task.instruction}' ({where})")
 
     def _ensure_reset(self, session: _Session) -> None:
-        """Reset the policy for the session's episode unless it already is (call with the lock held)."""
+        """Reset the policy for the session's episode unless it already is (call with the lock held).
+
+        A policy keeping state by slot is reset once per episode; one with `act` alone also again
+        whenever another connection's episode was reset since.
+        """
         owner = (session.id, session.episode)
-        if self._owner != owner:
-            self._owner = None
+        if session.reset_for == session.episode and (self.by_slot or self._owner == owner):
+            return
+        self._owner = None
+        try:
             self.policy.reset(session.task)
-            self._owner = owner
+        except Exception as exc:
+            raise ServeError(f"the policy's reset raised {type(exc).__name__}: {exc}") from exc
+        session.reset_for = session.episode
+        self._owner = owner
 
     def observation(self, request: dict[str, Any]) -> Observation:
         """Our Observation from an openpi-style observation dict."""
@@ -240,7 +319,7 @@ class PolicyServer:
             if key not in request:
                 have = ", ".join(sorted(request)) or "none"
                 raise ValueError(f"the policy observes '{camera.name}' but the message has no '{key}' (keys: {have})")
-            image = orient(_as_image(request[key], key), orientation)
+            image = orient(as_image(request[key], key), orientation)
             images[camera.name] = np.ascontiguousarray(resize(image, camera.height, camera.width))
         proprio: dict[str, np.ndarray] = {}
         if PROPRIO_KEY in request:
@@ -266,10 +345,21 @@ def proprio_from_state(state: Any) -> dict[str, np.ndarray]:
     }
 
 
-def _as_image(value: Any, key: str) -> np.ndarray:
+def as_image(value: Any, key: str) -> np.ndarray:
+    """An (H, W, 3) uint8 image from a message: uint8 as it is, float in [0, 1] as openpi-client converts it.
+
+    A float image with any value outside [0, 1] (or not finite) is refused: `255 * x` would wrap.
+    """
     image = np.asarray(value)
     if np.issubdtype(image.dtype, np.floating):
-        image = (255 * image).astype(np.uint8)
+        finite = bool(np.isfinite(image).all())
+        if image.size and (not finite or image.min() < 0 or image.max() > 1):
+            seen = f"values in [{image.min():g}, {image.max():g}]" if finite else "NaN or infinite values"
+            raise ValueError(
+                f"'{key}' is a float image with {seen}; a float image must lie in [0, 1] "
+                "(send an image in 0..255 as uint8)"
+            )
+        image = (255 * image).astype(np.uint8)  # openpi-client's image_tools.convert_to_uint8
     if image.ndim == 3 and image.shape[0] == 3 and image.shape[-1] != 3:
         image = np.moveaxis(image, 0, -1)
     if image.ndim != 3 or image.shape[-1] != 3 or image.dtype != np.uint8:

@@ -1,5 +1,7 @@
 """Remote policies over openpi's websocket protocol, and `evabench serve`, on real loopback connections."""
 
+import contextlib
+import dataclasses
 import os
 import signal
 import subprocess
@@ -25,11 +27,12 @@ from evabench.policies.remote import (
 from evabench.policy import TaskContext, load_policy, task_context
 from evabench.render import Camera
 from evabench.scene import LiberoScene, Observation
-from evabench.serve import proprio_from_state, register
+from evabench.serve import PolicyServer, as_image, proprio_from_state, register
 from evabench.submission import load_submission
 from tests.conftest import REPO
 
 TOY = REPO / "tests" / "plugins" / "toy_camera"
+GOOD = REPO / "tests" / "plugins" / "submissions" / "good"
 CAMERAS = (Camera("agentview", 64, 64), Camera("wrist", 64, 64))
 CTX = [task_context("libero_spatial", 0, seed=5), task_context("libero_spatial", 0, seed=6)]
 FAST = {"image_size": 64, "connect_timeout": 3.0, "reply_timeout": 10.0, "retries": 1, "retry_delay": 0.2}
@@ -205,6 +208,193 @@ def test_orientations_are_their_own_inverse_and_resize_pads():
     padded = resize_with_pad(np.full((32, 64, 3), 200, np.uint8), 16, 16)
     assert padded.shape == (16, 16, 3)
     assert (padded[:4] == 0).all() and (padded[12:] == 0).all() and (padded[4:12] == 200).all()
+
+
+# -- what the server answers
+
+
+@contextlib.contextmanager
+def serving(policy, **options):
+    """`policy` behind an in-process PolicyServer on a free port; yields the server and its log lines."""
+    logs: list[str] = []
+    server = PolicyServer(policy, port=0, log=logs.append, **options)
+    server.start()
+    accepting = threading.Thread(target=server.serve_forever, daemon=True)
+    accepting.start()
+    try:
+        yield server, logs
+    finally:
+        server.shutdown()
+        accepting.join(10)
+
+
+def refusal(port, message):
+    """Send one message on a fresh connection; return the text frame the server refuses it with and the close code."""
+    from websockets.exceptions import ConnectionClosed
+    from websockets.sync.client import connect
+
+    with connect(f"ws://127.0.0.1:{port}", compression=None, max_size=None, proxy=None) as ws:
+        wire.unpackb(ws.recv(timeout=10))  # the metadata
+        ws.send(message)
+        text = ws.recv(timeout=10)
+        with pytest.raises(ConnectionClosed):
+            ws.recv(timeout=10)
+        return text, ws.close_code
+
+
+def assert_one_clean_line(text):
+    assert isinstance(text, str) and text and "\n" not in text.strip(), text
+    assert "Traceback" not in text and "/work" not in text and '.py"' not in text and str(REPO) not in text, text
+
+
+def test_a_single_action_is_served_as_a_chunk_of_one():
+    from tests.plugins.faulty import ChunkPolicy, GoodPolicy
+
+    server = PolicyServer(GoodPolicy(gain=4.0), log=lambda line: None)
+    session = server.open_session()
+    obs = fake_observation(3)
+    state = libero_state(obs.proprio)
+    reply = server.answer(session, wire.packb({"observation/state": state, "prompt": "go"}))
+    local = GoodPolicy(gain=4.0)
+    expected = local.act(Observation(images={}, proprio=proprio_from_state(state)))
+    assert expected.shape == (7,)
+    assert reply["actions"].shape == (1, 7) and reply["actions"].dtype == np.float64
+    np.testing.assert_array_equal(reply["actions"][0], expected)
+    chunked = PolicyServer(ChunkPolicy(), log=lambda line: None)
+    reply = chunked.answer(chunked.open_session(), {"observation/state": state, "prompt": "go"})
+    assert reply["actions"].shape == (4, 7)  # a chunk stays the chunk it is
+
+
+def test_float_images_in_0_1_are_converted_as_openpi_does_and_others_refused():
+    rng = np.random.default_rng(4)
+    upright = rng.integers(0, 256, (64, 64, 3), dtype=np.uint8)
+    np.testing.assert_array_equal(as_image(upright, "k"), upright)  # uint8: as it is
+    unit = rng.uniform(0, 1, (64, 64, 3)).astype(np.float32)
+    unit[0, 0] = (0.0, 1.0, 0.5)
+    converted = as_image(unit, "k")
+    assert converted.dtype == np.uint8
+    np.testing.assert_array_equal(converted, (255 * unit).astype(np.uint8))  # openpi-client's convert_to_uint8
+    assert tuple(converted[0, 0]) == (0, 255, 127)
+    np.testing.assert_array_equal(as_image(np.moveaxis(unit, -1, 0), "k"), converted)  # channel-first too
+    wide = upright.astype(np.float64)  # a float image in 0..255: 255 * x would wrap, so it is refused
+    with pytest.raises(ValueError, match=r"'k' is a float image with values in \[0, 255\]; a float image must lie in"):
+        as_image(wide, "k")
+    for bad in (unit - 0.1, np.where(unit > 0.5, np.nan, unit)):
+        with pytest.raises(ValueError, match="a float image must lie in \\[0, 1\\]"):
+            as_image(bad, "k")
+    with pytest.raises(ValueError, match=r"'k' must be an \(H, W, 3\) uint8 image, got int64"):
+        as_image(upright.astype(np.int64), "k")
+
+    # served: the policy sees the [0, 1] image as the uint8 one, and a [0, 255] one is refused in one line
+    with serving(toy()) as (server, _):
+        obs = fake_observation(5)
+        message = {
+            "observation/image": orient(obs.images["agentview"], "openpi").astype(np.float32) / 255,
+            "observation/wrist_image": orient(obs.images["wrist"], "openpi"),
+            "observation/state": libero_state(obs.proprio),
+            "prompt": "pick up the bowl",
+        }
+        session = server.open_session()
+        got = server.answer(session, message)["actions"]
+        local = toy()
+        local.reset(TaskContext(suite="", task_id=-1, instruction="pick up the bowl", goal=(), seed=0))
+        floor = orient((255 * message["observation/image"]).astype(np.uint8), "openpi")
+        expected = local.act(Observation({"agentview": floor, "wrist": obs.images["wrist"]}, proprio_from_state(
+            message["observation/state"])))  # fmt: skip
+        np.testing.assert_array_equal(got, expected)
+        message["observation/image"] = orient(obs.images["agentview"], "openpi").astype(np.float32)
+        text, code = refusal(server.port, wire.packb(message))
+        assert_one_clean_line(text)
+        assert text.startswith("'observation/image' is a float image with values in [") and "as uint8" in text
+        assert code == 1011
+
+
+def test_an_error_reply_is_one_line_without_the_servers_traceback(server):
+    # a malformed observation, from a separate process
+    obs = fake_observation(1)
+    text, code = refusal(server.port, wire.packb({"observation/image": obs.images["agentview"], "prompt": "x"}))
+    assert_one_clean_line(text)
+    assert text.startswith("the policy observes 'wrist' but the message has no 'observation/wrist_image'")
+    assert code == 1011
+    for message, start in (
+        (b"\xc1", "the message is not msgpack: "),
+        (wire.packb([1, 2]), "expected a dict, got list"),
+    ):
+        text, _ = refusal(server.port, message)
+        assert_one_clean_line(text)
+        assert text.startswith(start), text
+
+    # a policy that raises, one that returns a bad action: named for the client, the traceback in the server's log
+    from tests.plugins.faulty import RaisingPolicy, WrongShapePolicy
+
+    state = {"observation/state": libero_state(obs.proprio), "prompt": "x"}
+    with serving(RaisingPolicy()) as (raising, logs):
+        text, code = refusal(raising.port, wire.packb(state))
+        assert text == "the policy raised RuntimeError: model exploded" and code == 1011
+        assert any(line.startswith("Traceback") and "faulty.py" in line for line in logs), logs
+    with serving(WrongShapePolicy()) as (wrong, _):
+        text, _ = refusal(wrong.port, wire.packb(state))
+        assert text == "the policy returned a bad action: action must have shape (7,) or (k, 7), got (6,)"
+
+
+def test_each_live_connection_has_its_own_slot_so_a_stateful_policy_serves_them_at_once():
+    from tests.plugins.stateful import StatefulPolicy
+
+    served = StatefulPolicy()
+    observations = [fake_observation(i) for i in range(7)]
+    with serving(served) as (server, logs):
+        clients = [RemotePolicy(port=server.port, cameras=(), **FAST) for _ in CTX]
+        for client, ctx in zip(clients, CTX, strict=True):
+            client.reset(ctx)
+        got = [[], []]
+        for obs in observations:  # the two episodes' calls interleave, one by one
+            for i, client in enumerate(clients):
+                got[i].append(client.act(obs))
+        assert sorted(slot for _, slot in served.resets) == [0, 1]
+        for i, ctx in enumerate(CTX):  # each episode as it runs in-process, alone
+            local = StatefulPolicy()
+            local.reset(dataclasses.replace(ctx, slot=0))
+            for obs, actions in zip(observations, got[i], strict=True):
+                expected = np.asarray(local.act(obs), dtype=np.float64)
+                np.testing.assert_array_equal(actions, expected if expected.ndim == 2 else expected[None])
+        assert len(served.resets) == 2  # reset once per episode, never again when calls interleave
+
+        clients[0].close()  # a closed connection's slot is free again: the next connection takes it
+        deadline = time.monotonic() + 10
+        while not any("closed" in line for line in logs) and time.monotonic() < deadline:
+            time.sleep(0.01)
+        third = RemotePolicy(port=server.port, cameras=(), **FAST)
+        third.reset(CTX[0])
+        assert served.resets[-1][1] == 0
+        clients[1].act(observations[0])  # slot 1's episode goes on
+        assert len(served.resets) == 3
+        third.close()
+        clients[1].close()
+
+
+def test_a_plain_openpi_clients_episode_is_reset_with_its_prompt_alone():
+    from websockets.sync.client import connect
+
+    from tests.plugins.stateful import StatefulPolicy
+
+    class Recording(StatefulPolicy):
+        def __init__(self):
+            super().__init__()
+            self.tasks = []
+
+        def reset(self, task):
+            super().reset(task)
+            self.tasks.append(task)
+
+    served = Recording()
+    state = libero_state(fake_observation(0).proprio)
+    with serving(served) as (server, _), connect(f"ws://127.0.0.1:{server.port}", proxy=None) as ws:
+        ws.recv(timeout=10)
+        for prompt in ("open the drawer", "open the drawer", "close it"):
+            ws.send(wire.packb({"observation/state": state, "prompt": prompt}))
+            assert wire.unpackb(ws.recv(timeout=10))["actions"].shape in ((1, 7), (3, 7))
+    plain = dict(suite="", task_id=-1, goal=(), seed=0, objects=(), fixtures=(), episode="", slot=0)
+    assert served.tasks == [TaskContext(instruction=p, **plain) for p in ("open the drawer", "close it")]
 
 
 # -- remote episodes
@@ -430,6 +620,27 @@ np.savez(out_path, **out)
 print("ok")
 """
 
+OPENPI_BROKER_SCRIPT = r"""
+import sys
+import numpy as np
+from openpi_client import action_chunk_broker
+from openpi_client import websocket_client_policy as wcp
+
+port, data_path, out_path = int(sys.argv[1]), sys.argv[2], sys.argv[3]
+state = np.load(data_path)["state"]
+client = wcp.WebsocketClientPolicy("127.0.0.1", port)
+broker = action_chunk_broker.ActionChunkBroker(client, action_horizon=1)
+out = {}
+for i in range(4):
+    out[f"step{i}"] = np.asarray(broker.infer({"observation/state": state * (1 + 0.1 * i), "prompt": "go"})["actions"])
+try:
+    client.infer({"observation/image": np.zeros((8, 8, 3), np.uint8), "prompt": "go"})  # no state: refused
+except RuntimeError as exc:
+    out["error"] = np.array(str(exc))
+np.savez(out_path, **out)
+print("ok")
+"""
+
 OPENPI_CODEC_SERVER = r"""
 import asyncio, sys
 import numpy as np
@@ -508,6 +719,37 @@ def test_the_real_openpi_client_gets_our_servers_actions(openpi_venv, server, tm
     np.testing.assert_array_equal(resize_with_pad(raw["agentview"][:48], 64, 64), out["padded"])
     ours = wire.packb({"a": state, "b": raw["agentview"], "s": "x"})
     assert out["packed"].tobytes() == ours  # byte for byte
+
+
+@pytest.mark.slow
+def test_openpis_chunk_broker_gets_a_single_action_policys_actions_one_by_one(openpi_venv, tmp_path):
+    """A policy returning (7,) is served as a (1, 7) chunk, so openpi's ActionChunkBroker yields (7,) actions."""
+    from tests.plugins.faulty import GoodPolicy
+
+    state = libero_state(fake_observation(1).proprio)
+    np.savez(tmp_path / "in.npz", state=state)
+    (tmp_path / "broker.py").write_text(OPENPI_BROKER_SCRIPT)
+    good = Server(GOOD)
+    try:
+        run = subprocess.run(
+            [str(openpi_venv), "broker.py", str(good.port), "in.npz", "out.npz"],
+            capture_output=True,
+            text=True,
+            timeout=120,
+            cwd=tmp_path,
+            env=_no_proxy_env(),
+        )
+    finally:
+        good.kill()
+    assert run.returncode == 0, run.stderr
+    out = np.load(tmp_path / "out.npz")
+    local = GoodPolicy(gain=4.0)  # the submission's kwargs
+    for i in range(4):
+        expected = local.act(Observation(images={}, proprio=proprio_from_state(state * (1 + 0.1 * i))))
+        assert out[f"step{i}"].shape == (7,)
+        np.testing.assert_array_equal(out[f"step{i}"], expected)
+    error = str(out["error"])  # openpi's client raises with the server's text frame, which is one line
+    assert error == "Error in inference server:\nthe policy observes proprio but the message has no 'observation/state'"
 
 
 @pytest.mark.slow
