@@ -374,15 +374,53 @@ class Campaign:
                 advance(i, driver, [got[k] for k in keys])
 
 
-class Progress:
-    """A one-line live display: episodes done / planned, rate, ETA, failure rate per phase."""
+class StatusLine:
+    """A status line on `stream` (default stderr): on a terminal redrawn in place at most every `every` s;
+    elsewhere (a log file, a pipe) written as plain lines, the first, then at most one per `plain_every` s,
+    and the last by `end`, never carriage returns or escape codes."""
 
-    def __init__(self, total: int, stream=sys.stderr, every: float = 0.5, already: int = 0):
-        self.total, self.stream, self.every = total - already, stream, every
+    def __init__(self, stream=None, every: float = 0.5, plain_every: float = 30.0):
+        self.stream = sys.stderr if stream is None else stream
+        try:
+            self.tty = bool(self.stream.isatty())
+        except (AttributeError, ValueError, OSError):
+            self.tty = False
+        self.every = every if self.tty else plain_every
+        self.last: float | None = None
+        self.pending: str | None = None
+        """The newest text not written yet."""
+
+    def show(self, text: str, *, now: float | None = None) -> None:
+        now = time.perf_counter() if now is None else now
+        if self.last is not None and now - self.last < self.every:
+            self.pending = text
+            return
+        self.last = now
+        self._write(text)
+
+    def end(self) -> None:
+        """Write the newest text if it is not yet, and end the line."""
+        if self.pending is not None:
+            self._write(self.pending)
+        if self.tty and self.last is not None:
+            self.stream.write("\n")
+            self.stream.flush()
+
+    def _write(self, text: str) -> None:
+        self.pending = None
+        self.stream.write("\r" + text + "\x1b[K" if self.tty else text + "\n")
+        self.stream.flush()
+
+
+class Progress:
+    """A one-line live display: episodes done / planned, rate, ETA, failure rate per phase (see StatusLine)."""
+
+    def __init__(self, total: int, stream=None, every: float = 0.5, already: int = 0, plain_every: float = 30.0):
+        self.total = total - already
+        self.status = StatusLine(stream, every, plain_every)
         self.started = time.perf_counter()
         self.count = 0
         self.by_phase: dict[str, list[int]] = {}
-        self.last = 0.0
 
     def update(self, record: dict[str, Any]) -> None:
         self.count += 1
@@ -390,10 +428,7 @@ class Progress:
         stats[0] += 1
         stats[1] += 0 if record["success"] else 1
         now = time.perf_counter()
-        if now - self.last >= self.every or self.count == self.total:
-            self.last = now
-            self.stream.write("\r" + self.line(now) + "\x1b[K")
-            self.stream.flush()
+        self.status.show(self.line(now), now=now)
 
     def line(self, now: float) -> str:
         elapsed = now - self.started
@@ -404,13 +439,17 @@ class Progress:
         return f"[{self.count}/{self.total}] {rate:.2f} ep/s  ETA {eta_text} (at most)  {phases}"
 
     def finish(self) -> None:
-        self.stream.write("\n")
-        self.stream.flush()
+        self.status.end()
 
 
-def _filming(filmed: int, total: int) -> None:
-    sys.stderr.write(f"\rfilming each search's worst episode and its clean pair: {filmed}/{total}\x1b[K")
-    sys.stderr.flush()
+class _Filming:
+    """The filming progress line (see StatusLine)."""
+
+    def __init__(self):
+        self.status = StatusLine()
+
+    def __call__(self, filmed: int, total: int) -> None:
+        self.status.show(f"filming each search's worst episode and its clean pair: {filmed}/{total}")
 
 
 def run_benchmark(
@@ -503,11 +542,11 @@ def run_benchmark(
 
         filming = Worker(config)
         try:
-            shown = _filming if progress else None
+            shown = _Filming() if progress else None
             summary["frames"] = film_worst(out, records, summary, spec, filming, progress=shown)
         finally:
             filming.close()
-        if progress:
-            print(file=sys.stderr)
+        if shown:
+            shown.status.end()
     (out / "summary.json").write_text(json.dumps(summary, indent=1, sort_keys=True) + "\n")
     return summary

@@ -238,3 +238,41 @@ def test_batched_executor_gives_the_unbatched_episodes(tmp_path):
     run_benchmark(TINY, batch_sub, tmp_path / "inline", only="variation=patch", frames=False)
     run_benchmark(TINY, batch_sub, tmp_path / "batched", only="variation=patch", executor="batched", frames=False)
     assert comparable(tmp_path / "inline" / "episodes.jsonl") == comparable(tmp_path / "batched" / "episodes.jsonl")
+
+
+def test_progress_on_a_terminal_redraws_one_line_and_elsewhere_writes_plain_lines_now_and_then():
+    import io
+
+    from evabench.run import StatusLine
+
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    log, terminal = io.StringIO(), Terminal()
+    plain, live = StatusLine(log, every=0.5, plain_every=30), StatusLine(terminal, every=0.5, plain_every=30)
+    for t in (0, 0.2, 10, 31, 31.7, 40):
+        plain.show(f"at {t}", now=t)
+        live.show(f"at {t}", now=t)
+    plain.end()
+    live.end()
+    assert log.getvalue() == "at 0\nat 31\nat 40\n"  # the first, one per 30 s, and the last
+    assert terminal.getvalue() == "\rat 0\x1b[K\rat 10\x1b[K\rat 31\x1b[K\rat 31.7\x1b[K\rat 40\x1b[K\n"
+
+
+@pytest.mark.slow
+def test_progress_into_a_log_has_no_carriage_returns_or_escape_codes(tmp_path):
+    out = subprocess.run(
+        [sys.executable, "-m", "evabench.cli", "run", str(TINY), "--submission", str(GOOD),
+         "--out", str(tmp_path / "logged"), "--only", "variation=patch"],
+        capture_output=True, text=True, cwd=REPO,  # stderr a pipe, not a terminal
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    assert "\r" not in out.stderr and "\x1b" not in out.stderr
+    lines = out.stderr.splitlines()
+    progress = [line for line in lines if line.startswith("[")]
+    episodes = 2 + 2 + 6 + 2 + 4 + 4
+    assert progress[0].startswith("[1/") and progress[-1].startswith(f"[{episodes}/"), lines
+    assert len(progress) <= 3  # the first, the last, and any 30 s apart (this run takes seconds)
+    filming = [line for line in lines if line.startswith("filming")]
+    assert filming[-1] == "filming each search's worst episode and its clean pair: 2/2", lines
