@@ -138,3 +138,49 @@ def test_a_policy_that_fails_to_load_names_the_submission_and_its_entry(submissi
         f"{folder / 'submission.yaml'}: policy.entry: policy 'tests.plugins.faulty:BrokenConstructor' (module) "
         "failed to start: OSError: weights.pt not found"
     )
+
+
+README_POLICY = """
+import numpy as np
+from evabench.policy import PolicyInterface
+from evabench.render import Camera
+
+
+class MyPolicy:
+    interface = PolicyInterface(cameras=(Camera("agentview", 224, 224), Camera("wrist", 224, 224)), proprio=True)
+
+    def __init__(self, checkpoint):
+        self.checkpoint = checkpoint
+
+    def reset(self, task):
+        pass
+
+    def act(self, observation):
+        return np.zeros(7)
+"""
+
+
+def test_the_readmes_submission_example_loads_and_its_name_error_is_the_one_quoted(tmp_path):
+    """What README's 'Plug in a policy' shows: its submission.yaml (digest filled in) loads, `license` and all,
+    and a name that differs from its folder's gets the error line README quotes."""
+    import re
+
+    readme = (REPO / "README.md").read_text()
+    example = re.search(r"```yaml\n(name: my-vla\b.*?)```", readme, re.S).group(1)
+    quoted = re.search(r"`(submissions/my-vla/submission\.yaml: name: [^`]*)`", readme).group(1)
+    folder = tmp_path / "submissions" / "my-vla"
+    folder.mkdir(parents=True)
+    (folder / "policy.py").write_text(README_POLICY)
+    (folder / "weights.pt").write_bytes(b"not really weights")
+    digest = hashlib.sha256(b"not really weights").hexdigest()
+    text, filled = re.subn(r"sha256: <[^>]*>", f"sha256: {digest}", example)
+    assert filled == 1 and "\nlicense: " in text and "licence:" not in text.replace("(licence is refused)", "")
+    (folder / "submission.yaml").write_text(text)
+    sub = load_submission(folder)
+    assert (sub.name, sub.license) == ("my-vla", "MIT")
+    assert sub.load_policy().policy.checkpoint == str(folder.resolve() / "weights.pt")
+
+    (folder / "submission.yaml").write_text(text.replace("name: my-vla", "name: my_vla", 1))
+    with pytest.raises(SpecError) as info:
+        load_submission(folder)
+    assert info.value.lines() == [quoted.replace("submissions/", f"{tmp_path}/submissions/", 1)]
