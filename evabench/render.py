@@ -20,6 +20,10 @@ summed light at 1.
 
 from __future__ import annotations
 
+import functools
+import json
+import subprocess
+import sys
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -302,3 +306,29 @@ def project(model: mujoco.MjModel, data: mujoco.MjData, camera: Camera, points: 
     col = camera.width / 2 + focal * local[:, 0] / -local[:, 2]
     row = camera.height / 2 - focal * local[:, 1] / -local[:, 2]
     return np.stack([row, col], axis=1)
+
+
+_GL_QUERY = """
+import json, mujoco
+context = mujoco.GLContext(8, 8)
+context.make_current()
+from OpenGL import GL
+print(json.dumps({k: GL.glGetString(v).decode() for k, v in
+                  (("vendor", GL.GL_VENDOR), ("renderer", GL.GL_RENDERER), ("version", GL.GL_VERSION))}))
+context.free()
+"""
+
+
+@functools.cache
+def gl_strings() -> dict[str, str] | None:
+    """The OpenGL vendor, renderer and version MuJoCo renders with here, or None where no context opens.
+
+    Images depend on them bit for bit (another Mesa version, or a GPU driver, antialiases and rounds
+    differently), so a run records them and `evabench verify` names any that changed. Asked in a child
+    process, so a driver that fails to start cannot take the caller down or disturb its context.
+    """
+    try:
+        out = subprocess.run([sys.executable, "-c", _GL_QUERY], capture_output=True, text=True, timeout=60)
+        return json.loads(out.stdout.strip().splitlines()[-1]) if out.returncode == 0 else None
+    except (OSError, subprocess.TimeoutExpired, ValueError, IndexError):
+        return None

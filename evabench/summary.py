@@ -107,6 +107,8 @@ def provenance(
     spec, argv: list[str], started: dt.datetime, executor: str, workers: int, git: dict[str, Any]
 ) -> dict[str, Any]:
     """Where and with what a run ran; `git` is `code_version()` taken when the run began."""
+    from evabench.render import gl_strings
+
     versions = {}
     for name in PACKAGES:
         if name == "torch" and "torch" not in sys.modules:
@@ -121,6 +123,7 @@ def provenance(
         "python": platform.python_version(),
         "packages": versions,
         "mujoco_gl": os.environ.get("MUJOCO_GL"),
+        "gl": gl_strings(),
         "render": {"backend": spec.render.backend, "antialias": spec.render.antialias},
         "machine": {"platform": platform.platform(), "cpu": _cpu(), "cpus": os.cpu_count(), "gpu": _gpu()},
         "executor": {"kind": executor, "workers": workers},

@@ -178,6 +178,15 @@ def version_warnings(summary) -> list[str]:
 
     if os.environ.get("MUJOCO_GL") != summary["provenance"]["mujoco_gl"]:
         out.append(f"MUJOCO_GL: recorded {summary['provenance']['mujoco_gl']}, now {os.environ.get('MUJOCO_GL')}")
+    from evabench.render import gl_strings
+
+    recorded_gl = summary["provenance"].get("gl")  # absent before 2026-12-16
+    now_gl = gl_strings()
+    if recorded_gl is not None:
+        for key in ("vendor", "renderer", "version"):
+            now = now_gl.get(key) if now_gl else None
+            if recorded_gl.get(key) != now:
+                out.append(f"GL {key}: recorded '{recorded_gl.get(key)}', now '{now}' (images may differ bit for bit)")
     return out
 
 

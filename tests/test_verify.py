@@ -139,3 +139,27 @@ def test_add_result_accepts_only_a_verified_run(finished, copy, tmp_path):
     bad = add(copy)
     assert bad.returncode == 2 and "did not verify; not added" in bad.stderr
     assert not (tmp_path / "results" / "tiny" / "good").exists()
+
+
+def test_the_run_records_the_gl_renderer_and_verify_names_a_different_one(finished, copy):
+    query = (
+        "import mujoco\n"
+        "r = mujoco.Renderer(mujoco.MjModel.from_xml_string('<mujoco/>'), 8, 8)\n"
+        "r.render()\n"
+        "from OpenGL import GL\n"
+        "print(GL.glGetString(GL.GL_RENDERER).decode())\n"
+        "print(GL.glGetString(GL.GL_VERSION).decode())\n"
+    )
+    out = subprocess.run([sys.executable, "-c", query], capture_output=True, text=True, timeout=120, check=True)
+    renderer, version = out.stdout.strip().splitlines()[-2:]
+    recorded = json.loads((finished / "summary.json").read_text())["provenance"]["gl"]
+    assert (recorded["renderer"], recorded["version"]) == (renderer, version)
+    assert not [w for w in verify_run(finished, 1).warnings if w.startswith("GL")]
+
+    summary = json.loads((copy / "summary.json").read_text())
+    summary["provenance"]["gl"]["version"] = "4.5 (Compatibility Profile) Mesa 21.0.0"
+    (copy / "summary.json").write_text(json.dumps(summary))
+    report = verify_run(copy, 1)
+    assert report.ok, report.problems  # a warning, not a failure: the episodes may still agree
+    expected = "GL version: recorded '4.5 (Compatibility Profile) Mesa 21.0.0', now"
+    assert [w for w in report.warnings if w.startswith(expected)], report.warnings

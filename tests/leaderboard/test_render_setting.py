@@ -68,3 +68,14 @@ def test_a_stock_render_is_named_and_not_flagged(stock_spec):
     line = str(macro(spec_heading(stock_spec)))
     assert f"Render setting: {escape(stock_spec.render.describe())}" in line
     assert "fast-render" not in line and BADGE not in line
+
+
+def test_every_policy_page_names_the_opengl_renderer_its_run_drew_with(site, results_dir):
+    import json
+
+    out, _ = site
+    for page in POLICY_PAGES:
+        spec, policy = page.removeprefix("policies/").removesuffix(".html").split("/")
+        gl = json.loads((results_dir / spec / policy / "summary.json").read_text())["provenance"]["gl"]
+        row = (out / page).read_text().split('<th scope="row">OpenGL</th>', 1)[1].split("</tr>", 1)[0]
+        assert str(escape(gl["renderer"])) in row and str(escape(gl["version"])) in row, page
