@@ -451,8 +451,9 @@ def test_plain_openpi_messages_reset_on_a_new_prompt(server):
 def test_a_server_error_is_reported_and_the_server_goes_on(server):
     blind = RemotePolicy(port=server.port, cameras=["agentview"], **FAST)
     blind.reset(CTX[0])
-    with pytest.raises(RemoteServerError, match="the policy observes 'wrist' but the message has no"):
+    with pytest.raises(RemoteServerError, match="the policy observes 'wrist' but the message has no") as error:
         blind.act(fake_observation())
+    assert len(str(error.value).splitlines()) == 1  # a one-line reply is not repeated
     good = RemotePolicy(port=server.port, **FAST)
     good.reset(CTX[0])
     assert good.act(fake_observation()).shape == (3, 7)
@@ -676,14 +677,14 @@ def openpi_venv(tmp_path_factory):
     subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, timeout=300)
     python = venv / "bin" / "python"
     pip = subprocess.run(
-        [str(python), "-m", "pip", "install", "-q", "openpi-client", "typing-extensions"],
+        [str(python), "-m", "pip", "install", "-q", "openpi-client==0.1.2", "typing-extensions"],
         capture_output=True,
         text=True,
         timeout=900,
     )
     if pip.returncode != 0:
         tail = " | ".join((pip.stderr or pip.stdout).strip().splitlines()[-3:])
-        pytest.skip(f"pip could not install openpi-client (no network to the package index?): {tail}")
+        pytest.fail(f"pip could not install openpi-client (no network to the package index?): {tail}")
     return python
 
 

@@ -459,10 +459,9 @@ class RemotePolicy:
                 continue
             self._fresh = False
             if isinstance(reply, str):
-                lines = reply.strip().splitlines()
-                raise RemoteServerError(
-                    f"the policy server at {self.uri} failed: {lines[-1] if lines else 'no message'}\n{reply[-4000:]}"
-                )
+                lines = reply.strip().splitlines() or ["no message"]
+                detail = "" if len(lines) == 1 else "\n" + reply[-4000:]  # a traceback (plain openpi servers send one)
+                raise RemoteServerError(f"the policy server at {self.uri} failed: {lines[-1]}{detail}")
             value = wire.unpackb(reply)
             if not isinstance(value, dict):
                 raise RemoteError(f"{self.uri} replied with a {type(value).__name__}, not a dict")
