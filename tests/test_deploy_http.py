@@ -104,7 +104,9 @@ app.post("/act")(act)
 app.post("/mode")(set_mode)
 app.get("/log")(get_log)
 
-sock = socket.socket()
+# IPPROTO_TCP, as uvicorn.run(app, host, port) gets it from asyncio: only then does asyncio set TCP_NODELAY on
+# each connection (a proto-0 socket leaves Nagle on, and every kept-alive reply waits 40 ms for a delayed ACK)
+sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM, socket.IPPROTO_TCP)
 sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
 sock.bind(("127.0.0.1", int(sys.argv[1])))
 sock.listen(128)
