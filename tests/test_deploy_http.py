@@ -130,7 +130,8 @@ class FakeDeployServer:
         )
         self.lines: list[str] = []
         self.ready = threading.Event()
-        threading.Thread(target=self._read, daemon=True).start()
+        self.reader = threading.Thread(target=self._read, daemon=True)
+        self.reader.start()
         if not self.ready.wait(60) or self.port is None:
             self.kill()
             pytest.fail("the fake deploy server did not start:\n" + "".join(self.lines))
@@ -179,6 +180,8 @@ class FakeDeployServer:
             self.proc.send_signal(signal.SIGCONT)
             self.proc.kill()
         self.proc.wait(10)
+        self.reader.join(10)
+        self.proc.stdout.close()
 
 
 @pytest.fixture(scope="module")

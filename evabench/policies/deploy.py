@@ -550,6 +550,10 @@ class DeployServerPolicy:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
+    def __del__(self) -> None:  # the episode loop never closes a policy: its connection goes with it
+        if getattr(self, "_conn", None) is not None:
+            self._drop()
+
     # -- the connection
 
     def _open(self) -> http.client.HTTPConnection:
