@@ -435,6 +435,11 @@ class VlaEvalPolicy:
                 self._end(self._connections[slot])
             self._drop(slot, graceful=True)
 
+    def __del__(self) -> None:
+        # the episode loop never closes a policy: one dropped closes its sockets (the server ends their episodes)
+        for slot in list(getattr(self, "_connections", ())):
+            self._drop(slot)
+
     def __enter__(self) -> VlaEvalPolicy:
         return self
 
