@@ -1,6 +1,6 @@
 """A policy served by any vla-eval model server (protocol version 1), observing as vla-eval's LIBERO benchmark does.
 
-vla-eval (allenai's vla-evaluation-harness, PyPI `vla-eval`) serves a model on a
+vla-eval (allenai's vla-evaluation-harness, the `vla-eval` package) serves a model on a
 websocket; every frame is one msgpack document, the envelope
 `{"type", "payload", "seq", "timestamp"}`. The client says `hello` and the server
 answers `hello` with what it wants observed (`observation_params`) and its
@@ -16,8 +16,10 @@ str keys (openpi's `evabench.wire` uses bytes keys), and images either so
       entry: evabench.policies.vlaeval:VlaEvalPolicy
       kwargs: {host: 127.0.0.1, port: 8000}
 
-What is sent is what `vla_eval.benchmarks.libero.LIBEROBenchmark.make_obs` sends
-(tests/test_vlaeval.py builds both at one LIBERO state and compares them):
+What is sent is what `vla_eval.benchmarks.libero.LIBEROBenchmark.make_obs` sends;
+tests/test_vlaeval.py runs vla-eval's own code at one MuJoCo state and finds the
+images equal byte for byte, `states` to the bit, `controller_states` within a
+float32 rounding:
 
     "images"            {"agentview": uint8 (256, 256, 3)} and, if asked for, "wrist"
     "task_description"  the task's instruction (LIBERO's `task.language`)
@@ -39,6 +41,15 @@ computes it (OpenVLA-OFT's and VLA-Next's servers ask for this). vla-eval casts
 the axis-angle to float32 and concatenates it with float64 position and joints.
 `controller_states` is the grip site's pose as the OSC controller caches it (the
 same site, w >= 0 always), all float32; X-VLA reads it.
+
+When. vla-eval's benchmark reads robosuite's observation, which robosuite samples
+after the 24th of the 25 physics substeps of a control step; evabench observes
+after the 25th. evabench's reset and wait steps reach the simulator state of
+vla-eval's episode start bit for bit (tested), so its first observation differs
+only by that last substep (the state by under 1e-4) and by evabench's renderer
+(under a level on average from stock LIBERO's); while the arm moves, a state is
+one substep's motion ahead (about 0.2 mm). Only the scene could observe a
+substep earlier; this client cannot undo it.
 
 observation_params. A server asks through `hello` for what vla-eval's LIBERO
 benchmark takes as arguments; a keyword argument here wins, as vla-eval's eval
