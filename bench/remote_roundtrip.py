@@ -1,5 +1,6 @@
-"""vla-eval's protocol on loopback: time per action against in-process, raw against PNG images, and episodes per
-second with one connection and with one per episode to a batching server.
+"""vla-eval's protocol on loopback: time per action against in-process (and against openpi's protocol to
+`evabench serve`), raw against PNG images, and episodes per second with one connection and with one per
+episode to a batching server.
 
 Run: .venv/bin/python bench/remote_roundtrip.py [--repeats 60 --size 256 --steps 10 --latency 0.05]
 Everything is measured in one run, side by side, and reported with ratios. The served policy is the
@@ -144,6 +145,7 @@ def round_trips(size: int, repeats: int) -> None:
             policy.close()
     finally:
         server.close()
+    results["openpi (evabench serve)"] = openpi_round_trip(observation, ctx, size, repeats)
     base = results["in-process"]
     print(f"\ntime per action, agentview + wrist {size}x{size} and the 8-D state, median of {repeats}:")
     for name, seconds in results.items():
@@ -153,6 +155,32 @@ def round_trips(size: int, repeats: int) -> None:
         f"  png / raw: x{png / raw:.1f} time per action; frames of {frames['raw']:,} bytes raw, {frames['png']:,} png"
     )
     print(f"  loopback overhead per action: raw {(raw - base) * 1e3:.2f} ms, png {(png - base) * 1e3:.2f} ms")
+
+
+def openpi_round_trip(observation, ctx, size: int, repeats: int) -> float:
+    """The same toy policy behind `evabench serve`, over openpi's protocol (msgpack-numpy, raw images)."""
+    from evabench.policies.remote import RemotePolicy
+
+    serve = subprocess.Popen(
+        [sys.executable, "-m", "evabench.serve", "tests/plugins/toy_camera", "--host", "127.0.0.1", "--port", "0"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=REPO,
+        env={**os.environ, "PYTHONPATH": str(REPO)},
+    )  # fmt: skip
+    try:
+        for line in serve.stdout:
+            if " on ws://127.0.0.1:" in line:
+                port = int(line.split(" on ws://127.0.0.1:")[1].split()[0])
+                break
+        else:
+            raise RuntimeError("evabench serve did not start")
+        policy = RemotePolicy(port=port, cameras=("agentview", "wrist"), image_size=size)
+        policy.reset(ctx)
+        seconds = timed(lambda: policy.act(observation), repeats)
+        policy.close()
+        return seconds
+    finally:
+        serve.kill()
+        serve.wait(10)
 
 
 def episodes_per_second(size: int, steps: int, latency: float, episodes: int) -> None:
