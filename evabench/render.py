@@ -109,7 +109,7 @@ class SceneRenderer:
         images = {}
         for cam in self.cameras:
             renderer = self._renderers[(cam.height, cam.width)]
-            renderer.update_scene(data, camera=cam.mujoco_name, scene_option=self.option)
+            _update_scene(renderer, data, cam.mujoco_name, self.option)
             images[cam.name] = renderer.render().copy()
         if light is None:
             return images
@@ -131,7 +131,7 @@ class SceneRenderer:
         skybox = renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SKYBOX]
         try:
             with _ambient_only(self.model):
-                renderer.update_scene(data, camera=cam.mujoco_name, scene_option=self.option)
+                _update_scene(renderer, data, cam.mujoco_name, self.option)
                 renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = False
                 rgb, depth = _render_rgb_and_depth(renderer)
         finally:
@@ -151,7 +151,7 @@ class SceneRenderer:
         fovy = float(m.vis.global_.fovy)
         try:
             m.vis.global_.fovy = light.shadow_fovy
-            renderer.update_scene(data, camera=view, scene_option=self.option)
+            _update_scene(renderer, data, view, self.option)
             _, depth = _render_rgb_and_depth(renderer)
         finally:
             m.vis.global_.fovy = fovy
@@ -168,6 +168,60 @@ class SceneRenderer:
                 context.make_current()
             renderer.close()
         self._renderers.clear()
+
+
+#: Mirror-like surfaces: MuJoCo draws a reflection on a plane or a box whose material has reflectance.
+_MIRROR_TYPES = (int(mujoco.mjtGeom.mjGEOM_PLANE), int(mujoco.mjtGeom.mjGEOM_BOX))
+
+#: Added to each bounding radius when testing it against the view (metres): float slack, nothing more.
+CULL_MARGIN = 1e-3
+
+
+def _update_scene(renderer: mujoco.Renderer, data: mujoco.MjData, camera, option: mujoco.MjvOption) -> int:
+    """`renderer.update_scene`, then the geoms wholly outside the view left out; returns how many were.
+
+    llvmpipe's cost follows the vertices drawn, and a geom outside the view costs its vertices while
+    adding no pixel. Leaving it out changes no pixel unless something draws the scene from elsewhere: a
+    visible mirror (its reflection shows what lies behind the camera) or a light casting shadows (its
+    shadow map sees what the camera does not). Then nothing is left out.
+    """
+    renderer.update_scene(data, camera=camera, scene_option=option)
+    return cull_outside_view(renderer.scene, (renderer.height, renderer.width))
+
+
+def cull_outside_view(scene: mujoco.MjvScene, shape: tuple[int, int]) -> int:
+    """Turn the model geoms of `scene` whose bounding sphere lies wholly outside its view into mjGEOM_NONE.
+
+    Exact (the image is bit for bit the one drawn with every geom) wherever it acts; it does nothing when
+    a visible geom is a mirror or a light casts shadows. Returns the number of geoms left out.
+    """
+    flags = scene.flags
+    geoms = [scene.geoms[i] for i in range(scene.ngeom)]
+    if flags[mujoco.mjtRndFlag.mjRND_SHADOW] and any(scene.lights[i].castshadow for i in range(scene.nlight)):
+        return 0
+    view = _GLView.of(scene, shape)
+    radius = np.array([g.modelrbound for g in geoms], dtype=np.float64)
+    rel = np.array([g.pos for g in geoms], dtype=np.float64).reshape(-1, 3) - view.pos
+    depth, across, up = rel @ view.forward, rel @ view.right, rel @ view.up
+    slack = radius + CULL_MARGIN
+    outside = depth < float(scene.camera[0].frustum_near) - slack
+    # The four side planes of the view pyramid, each as (slope of its edge, the coordinate it bounds, side).
+    for slope, coordinate, side in (
+        (view.centre + view.half_width, across, 1.0),
+        (view.centre - view.half_width, across, -1.0),
+        (view.half_height, up, 1.0),
+        (-view.half_height, up, -1.0),
+    ):
+        outside |= side * (coordinate - slope * depth) / np.hypot(1.0, slope) > slack
+    outside &= radius > 0  # decor geoms and planes have no bounding sphere: always drawn
+    mirrors = flags[mujoco.mjtRndFlag.mjRND_REFLECTION] and any(
+        g.reflectance > 0 and g.type in _MIRROR_TYPES for g, out in zip(geoms, outside, strict=True) if not out
+    )
+    if mirrors or not outside.any():
+        return 0
+    for index in np.flatnonzero(outside):
+        geoms[index].type = mujoco.mjtGeom.mjGEOM_NONE
+    return int(outside.sum())
 
 
 @contextmanager
