@@ -14,6 +14,7 @@ episodes the scene served before.
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import xml.etree.ElementTree as ET
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -182,6 +183,7 @@ class LiberoScene:
 
         self._index_privileged()
         self.robot = self.env.robots[0]
+        self._fresh_robot: dict[str, dict[str, Any]] | None = None
         self._hand_body = self.model.body(self.robot.robot_model.eef_name).id
         self._substeps = int(round(self.env.control_timestep / self.env.model_timestep))
         self.renderer = (
@@ -246,7 +248,7 @@ class LiberoScene:
         mujoco.mj_resetData(m, d)
         for v in self.variations.values():
             v.clear(self)
-        self.robot.reset(deterministic=True)
+        self._reset_robot()
         self.robot.gripper.current_action = np.zeros(self.robot.gripper.dof)
         self.env.sim.set_state_from_flattened(self.init_states[init_index])
         self.forward()
@@ -269,6 +271,35 @@ class LiberoScene:
             values = v.space.as_dict(physical)
         self.steps = 0
         return EpisodeStart(init_index=init_index, variation=variation, params=values, applied=applied)
+
+    def _reset_robot(self) -> None:
+        """robosuite's deterministic robot reset, without building a new controller every episode.
+
+        `Robot.reset` builds a fresh OSC controller, whose constructor runs the physics forward three
+        times: about 30 of a 35 ms reset. What it builds is the same every episode (the robot in its
+        initial posture after mj_resetData, whatever ran before), so the first reset keeps the fresh
+        controller's attributes and the robot's fresh buffers, and later resets put copies of them back.
+        The episode state afterwards is the same bit for bit (tests/test_scene.py).
+        """
+        robot = self.robot
+        if self._fresh_robot is None:
+            robot.reset(deterministic=True)
+            self._fresh_robot = {
+                "controller": {k: copy.deepcopy(v) for k, v in vars(robot.controller).items() if k != "sim"},
+                "robot": {
+                    k: copy.deepcopy(v)
+                    for k, v in vars(robot).items()
+                    if k.startswith("recent_") or k in ("base_pos", "base_ori")
+                },  # fmt: skip
+            }
+            return
+        robot.sim.data.qpos[robot._ref_joint_pos_indexes] = robot.init_qpos
+        for target, fresh in ((robot.controller, self._fresh_robot["controller"]), (robot, self._fresh_robot["robot"])):
+            if target is robot.controller:
+                for extra in set(vars(target)) - set(fresh) - {"sim"}:  # made during an episode: gone when fresh
+                    delattr(target, extra)
+            for key, value in fresh.items():
+                setattr(target, key, copy.deepcopy(value))
 
     def step(self, action: Sequence[float]) -> None:
         """Advance one control step (20 Hz) with a 7-D OSC_POSE action."""

@@ -236,6 +236,22 @@ def test_episodes_are_identical_fresh_reused_and_on_another_instance(smoke_spec,
     assert len({str(r) for r in fresh}) == len(EPISODES)
 
 
+@pytest.mark.slow
+def test_every_reset_gives_what_robosuites_own_robot_reset_gives(smoke_spec, cameras):
+    """evabench builds robosuite's controller once per scene and restores it; robosuite builds one per reset."""
+    build = {"variations": smoke_spec.variations, "cameras": cameras, "antialias": False}
+    with LiberoScene("libero_spatial", 0, **build) as ours, LiberoScene("libero_spatial", 0, **build) as stock:
+        for episode in [*EPISODES, *EPISODES[::-1]]:
+            stock._fresh_robot = None  # robosuite's Robot.reset, with a new controller, every time
+            assert run_episode(ours, *episode) == run_episode(stock, *episode), episode
+        stock._fresh_robot = None
+        ours.reset(1), stock.reset(1)
+        restored, new = vars(ours.robot.controller), vars(stock.robot.controller)
+        assert set(restored) == set(new)
+        for key in set(new) - {"sim"}:
+            np.testing.assert_equal(restored[key], new[key], err_msg=key)
+
+
 def test_images_are_a_function_of_the_sim_state(spatial_scene):
     scene = spatial_scene
     scene.reset(5)
