@@ -7,6 +7,7 @@ processes) only move jobs and outcomes around.
 
 from __future__ import annotations
 
+import os
 import time
 import traceback
 from collections import OrderedDict
@@ -55,6 +56,18 @@ class Outcome:
     applied: dict[str, Any] = field(default_factory=dict)
     wall_seconds: float = 0.0
     act_seconds: float = 0.0
+
+
+def share_the_cpus(workers: int) -> None:
+    """Give this worker process its share of the CPUs for drawing; call it before its first frame.
+
+    Mesa's llvmpipe starts one rasteriser thread per CPU in every process that draws, so `workers`
+    processes on as many CPUs run `workers` times too many threads. Each worker gets its share
+    (LP_NUM_THREADS = CPUs // workers - 1 helper threads; 0 draws in the calling thread). Images are
+    the same whatever the thread count (tests/test_render_threads.py). A value already set is kept.
+    """
+    if workers > 1 and "LP_NUM_THREADS" not in os.environ:
+        os.environ["LP_NUM_THREADS"] = str(max(0, (os.cpu_count() or 1) // workers - 1))
 
 
 @dataclass(frozen=True)

@@ -14,7 +14,7 @@ from concurrent.futures.process import BrokenProcessPool
 
 import numpy as np
 
-from evabench.work import EpisodeJob, Outcome, Worker, WorkerConfig
+from evabench.work import EpisodeJob, Outcome, Worker, WorkerConfig, share_the_cpus
 
 MAX_ATTEMPTS = 2
 
@@ -77,9 +77,10 @@ class BatchedExecutor(InlineExecutor):
 _WORKER: Worker | None = None
 
 
-def _init_worker(config: WorkerConfig) -> None:
+def _init_worker(config: WorkerConfig, workers: int) -> None:
     global _WORKER
     _exit_with_parent()
+    share_the_cpus(workers)
     _WORKER = Worker(config)
 
 
@@ -117,7 +118,7 @@ class ProcessExecutor:
             max_workers=self.workers,
             mp_context=multiprocessing.get_context("spawn"),
             initializer=_init_worker,
-            initargs=(self.config,),
+            initargs=(self.config, self.workers),
         )
 
     def submit(self, job: EpisodeJob) -> None:

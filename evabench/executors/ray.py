@@ -13,11 +13,12 @@ import numpy as np
 
 from evabench.errors import UserError
 from evabench.executors.local import MAX_ATTEMPTS
-from evabench.work import EpisodeJob, Outcome, Worker, WorkerConfig
+from evabench.work import EpisodeJob, Outcome, Worker, WorkerConfig, share_the_cpus
 
 
 class _ActorWorker:
-    def __init__(self, config: WorkerConfig):
+    def __init__(self, config: WorkerConfig, workers_here: int):
+        share_the_cpus(workers_here)
         self.worker = Worker(config)
 
     def run(self, job: EpisodeJob) -> Outcome:
@@ -37,7 +38,8 @@ class RayExecutor:
             ray.init(include_dashboard=False, log_to_driver=False, configure_logging=False, **options)
         self.config = config
         self.actor_class = ray.remote(num_cpus=1, max_restarts=0)(_ActorWorker)
-        self.idle = deque(self.actor_class.remote(config) for _ in range(workers))
+        self.workers_here = workers if self.owns_cluster else 1  # on a cluster of its own, all on this machine
+        self.idle = deque(self.actor_class.remote(config, self.workers_here) for _ in range(workers))
         self.queue: deque[EpisodeJob] = deque()
         self.running: dict = {}
         self.attempts: dict[str, int] = {}
@@ -67,7 +69,7 @@ class RayExecutor:
                 self.idle.append(actor)
             except (ray.exceptions.RayActorError, ray.exceptions.WorkerCrashedError):
                 self.replaced += 1
-                self.idle.append(self.actor_class.remote(self.config))
+                self.idle.append(self.actor_class.remote(self.config, self.workers_here))
                 if self.attempts[job.key] >= MAX_ATTEMPTS:
                     message = f"episode failed: its Ray worker died {MAX_ATTEMPTS} times"
                     self.done.append((job, Outcome(False, 0, message, np.zeros((0, 7)), np.zeros((0, 3)))))
