@@ -41,6 +41,7 @@ def test_there_are_committed_results_to_re_run():
     assert {label(f) for f in COMMITTED} >= {
         "eva-libero-lite-clean/visuomotor",
         "eva-libero-lite/oracle",
+        "eva-libero-lite/visuomotor",
     }
 
 
