@@ -1,0 +1,337 @@
+"""evabench's speed, side by side: `.venv/bin/python -m bench [--only SECTION ...] [--quick]`.
+
+Every number is a ratio of two things measured in the same run, interleaved (A B A B ...) so that a
+machine shared with other work slows both alike; medians throughout. The header names the machine,
+its load, the GL renderer and the date, so a table can be read against its conditions. Sections:
+
+  step      an evabench step against a bare LIBERO loop (OffScreenRenderEnv, the same actions),
+            under the stock render setting (4x multisampling) and the fast one (none)
+  reset     evabench's reset against LIBERO's hard reset (XML rebuild) and soft reset
+  render    each render knob: its cost against the default and the image change it makes
+  batch     the visuomotor policy: a population of 10 in one act_batch against 10 act calls
+  memory    resident memory of a worker's parts: interpreter, a scene, the visuomotor policy, 4 scenes
+  workers   a run of a small spec with 1 and 2 local workers, and on a local Ray cluster
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import os
+import platform
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+import evabench  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
+from evabench.render import Camera
+
+REPO = Path(__file__).resolve().parents[1]
+SECTIONS = ("step", "reset", "render", "batch", "memory", "workers")
+SUITE, TASK = "libero_object", 0
+SIZE = 128
+
+
+def interleaved(a: Callable[[], object], b: Callable[[], object], repeats: int) -> tuple[float, float]:
+    """Median seconds per call of a and of b, called in turn (after one warm-up call each)."""
+    a(), b()
+    times_a, times_b = [], []
+    for _ in range(repeats):
+        for fn, times in ((a, times_a), (b, times_b)):
+            start = time.perf_counter()
+            fn()
+            times.append(time.perf_counter() - start)
+    return statistics.median(times_a), statistics.median(times_b)
+
+
+def row(label: str, seconds: float, base: float | None = None, note: str = "") -> None:
+    ratio = f"x{seconds / base:6.2f}" if base else " " * 7
+    print(f"  {label:52s} {seconds * 1e3:9.1f} ms  {ratio}  {note}")
+
+
+def header() -> None:
+    from evabench.render import gl_strings
+
+    gl = gl_strings() or {}
+    cpu = next((line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
+                if line.startswith("model name")), platform.processor())  # fmt: skip
+    print(f"evabench bench, {dt.datetime.now(dt.UTC).isoformat(timespec='minutes')}")
+    print(f"machine: {cpu}, {os.cpu_count()} CPUs; load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    print(f"GL: {gl.get('renderer')}; {gl.get('version')}; MUJOCO_GL={os.environ.get('MUJOCO_GL')}")
+    print(f"LP_NUM_THREADS={os.environ.get('LP_NUM_THREADS')}; scene {SUITE} task {TASK}, cameras {SIZE}x{SIZE}")
+
+
+def actions(n: int) -> np.ndarray:
+    return np.random.default_rng(0).uniform(-0.5, 0.5, size=(n, 7))
+
+
+# -- step ---------------------------------------------------------------------------------------------
+
+
+def stock_env():
+    """LIBERO's OffScreenRenderEnv as its users build it (agentview and wrist images), at init state 0."""
+    from libero.libero.envs import OffScreenRenderEnv
+
+    from evabench import suites
+
+    env = OffScreenRenderEnv(bddl_file_name=suites.task_info(SUITE, TASK).bddl_file,
+                             camera_heights=SIZE, camera_widths=SIZE)  # fmt: skip
+    env.seed(0)
+    env.reset()
+    env.set_init_state(suites.init_states(SUITE, TASK)[0])
+    return env
+
+
+def step_pair(antialias: bool, repeats: int) -> tuple[float, float]:
+    """Seconds per step of evabench (step + observe) and of LIBERO's OffScreenRenderEnv.step, same actions."""
+    from evabench.scene import LiberoScene
+
+    env = stock_env()
+    scene = LiberoScene(SUITE, TASK, cameras=(Camera("agentview", SIZE, SIZE), Camera("wrist", SIZE, SIZE)),
+                        antialias=antialias)  # fmt: skip
+    scene.reset(0)
+    stream = iter(np.tile(actions(50), (2 * repeats + 4, 1)))
+
+    def ours():
+        scene.step(next(stream))
+        scene.observe()
+
+    try:
+        return interleaved(ours, lambda: env.step(next(stream)), repeats)
+    finally:
+        scene.close()
+        env.close()
+
+
+def bench_step(repeats: int) -> None:
+    print("\nstep: physics and both cameras' images, the same actions, against LIBERO's OffScreenRenderEnv.step")
+    for antialias, name in ((True, "stock render (4x multisampling)"), (False, "fast render (no multisampling)")):
+        t_ours, t_theirs = step_pair(antialias, repeats)
+        row(f"evabench step + observe, {name}", t_ours, t_theirs, f"of LIBERO's, {t_theirs * 1e3:.1f} ms beside it")
+
+
+# -- reset --------------------------------------------------------------------------------------------
+
+
+def bench_reset(repeats: int) -> None:
+    from libero.libero.envs.env_wrapper import ControlEnv
+
+    from evabench import suites
+    from evabench.scene import LiberoScene
+
+    info, state = suites.task_info(SUITE, TASK), suites.init_states(SUITE, TASK)[0]
+    envs = {hard: ControlEnv(bddl_file_name=info.bddl_file, has_renderer=False, has_offscreen_renderer=False,
+                             use_camera_obs=False, hard_reset=hard) for hard in (True, False)}  # fmt: skip
+
+    def libero(hard):
+        def reset():
+            envs[hard].reset()
+            envs[hard].set_init_state(state)
+
+        return reset
+
+    scene = LiberoScene(SUITE, TASK, cameras=(Camera("agentview", SIZE, SIZE), Camera("wrist", SIZE, SIZE)))
+    hard, ours = interleaved(libero(True), lambda: scene.reset(1), max(3, repeats // 4))
+    soft, ours_again = interleaved(libero(False), lambda: scene.reset(1), repeats)
+    _, first_obs = interleaved(lambda: scene.reset(1), scene.observe, repeats)
+    print("\nreset to an official init state (no observation)")
+    row("LIBERO hard reset (rebuilds the XML)", hard)
+    row("LIBERO soft reset", soft, hard, "of hard")
+    row("evabench reset", statistics.median([ours, ours_again]), hard, f"of hard ({hard / ours:.0f}x faster)")
+    row("evabench's first observation, apart (both cameras)", first_obs)
+    scene.close()
+    for env in envs.values():
+        env.close()
+
+
+# -- render knobs --------------------------------------------------------------------------------------
+
+
+def knob(scene, apply: Callable[[bool], None]) -> Callable[[], dict]:
+    """scene.observe with a knob turned (apply(False)) for the call, then back (apply(True))."""
+
+    def observe():
+        apply(False)
+        try:
+            return scene.observe().images
+        finally:
+            apply(True)
+
+    return observe
+
+
+def render_knobs(suite: str, repeats: int) -> None:
+    import mujoco
+
+    from evabench import render
+    from evabench.scene import LiberoScene
+    from evabench.spec import load_spec
+
+    variations = load_spec(REPO / "benchmark_specs" / "smoke.yaml").variations
+    cameras = (Camera("agentview", SIZE, SIZE), Camera("wrist", SIZE, SIZE))
+    scene = LiberoScene(suite, TASK, variations=variations, cameras=cameras, antialias=False)
+    scene.reset(1)
+    reference = scene.observe().images
+    real_cull = render.cull_outside_view
+
+    def culling(on):
+        render.cull_outside_view = real_cull if on else (lambda view, shape: 0)
+
+    def reflections(on):
+        for renderer in scene.renderer._renderers.values():
+            renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = on
+
+    print(f" {suite}")
+    for label, turned in (("frustum culling off (draw every geom)", knob(scene, culling)),
+                          ("mirror reflections off", knob(scene, reflections))):  # fmt: skip
+        t_default, t_knob = interleaved(scene.observe, turned, repeats)
+        images = turned()
+        change = ", ".join(f"{k} {np.abs(v.astype(int) - reference[k]).mean():.3f}" for k, v in images.items())
+        row(label, t_knob, t_default, f"image change: {change} levels")
+    lit = LiberoScene(suite, TASK, variations=variations, cameras=cameras, antialias=False)
+    lit.reset(1, "illumination", (0.05, -0.1, 0.15, 1.5))
+    t_lit, t_clean = interleaved(lit.observe, scene.observe, repeats)
+    row("default render of a clean step", t_clean)
+    row("an illumination step (the added light's pass)", t_lit, t_clean, "of a clean one")
+    stock = LiberoScene(suite, TASK, cameras=cameras, antialias=True)
+    stock.reset(1)
+    t_stock, t_fast = interleaved(stock.observe, scene.observe, repeats)
+    change = np.abs(stock.observe().images["agentview"].astype(int) - reference["agentview"]).mean()
+    row("4x multisampling (the stock render)", t_stock, t_fast, f"of none; image change {change:.3f} levels")
+    for opened in (scene, lit, stock):
+        opened.close()
+
+
+def bench_render(repeats: int) -> None:
+    print("\nrender knobs: both cameras at a fixed state; cost against the default, and the image change")
+    for suite in ("libero_object", "libero_spatial"):
+        render_knobs(suite, repeats)
+
+
+# -- batch --------------------------------------------------------------------------------------------
+
+
+def bench_batch(repeats: int) -> None:
+    from evabench.policy import task_context
+    from evabench.scene import LiberoScene
+    from evabench.submission import load_submission
+
+    policy = load_submission(REPO / "submissions" / "visuomotor").load_policy().policy
+    with LiberoScene(SUITE, TASK, cameras=policy.interface.cameras) as scene:
+        scene.reset(0)
+        observations = []
+        for i in range(10):
+            scene.step(actions(10)[i])
+            observations.append(scene.observe())
+    tasks = [task_context(SUITE, TASK, seed=i, slot=i) for i in range(10)]
+    for task in tasks:
+        policy.reset(task)
+
+    def one_by_one():
+        for obs in observations:
+            policy.act(obs)
+
+    t_batch, t_single = interleaved(lambda: policy.act_batch(observations, tasks), one_by_one, repeats)
+    print("\nthe visuomotor policy, a population of 10 observations")
+    row("10 act calls", t_single)
+    row("one act_batch of 10", t_batch, t_single, "of 10 calls")
+
+
+# -- memory -------------------------------------------------------------------------------------------
+
+MEMORY_PROBE = r"""
+import json, sys
+from pathlib import Path
+def rss():
+    fields = dict(line.split(":", 1) for line in Path("/proc/self/status").read_text().splitlines())
+    return int(fields["VmRSS"].split()[0]) / 1024
+out = {"interpreter + evabench": (__import__("evabench"), rss())[1]}
+from evabench.render import Camera
+from evabench.scene import LiberoScene
+cameras = (Camera("agentview", 128, 128), Camera("wrist", 128, 128))
+scenes = [LiberoScene("libero_object", 0, cameras=cameras)]
+scenes[0].reset(0); scenes[0].observe()
+out["+ one scene with both cameras"] = rss()
+from evabench.submission import load_submission
+policy = load_submission(Path(sys.argv[1])).load_policy().policy
+policy.reset(__import__("evabench.policy", fromlist=["x"]).task_context("libero_object", 0, 0))
+policy.act(scenes[0].observe())
+out["+ the visuomotor policy, one act"] = rss()
+for task in (1, 2, 3):
+    scenes.append(LiberoScene("libero_object", task, cameras=cameras)); scenes[-1].reset(0); scenes[-1].observe()
+out["+ 3 more scenes (a worker's cache of 4)"] = rss()
+print(json.dumps(out))
+"""
+
+
+def bench_memory(repeats: int) -> None:
+    out = subprocess.run([sys.executable, "-c", MEMORY_PROBE, str(REPO / "submissions" / "visuomotor")],
+                         capture_output=True, text=True, timeout=900, cwd=REPO, check=True)  # fmt: skip
+    print("\nresident memory of a worker process, as its parts load (one process, in order)")
+    previous = 0.0
+    for label, mib in json.loads(out.stdout.strip().splitlines()[-1]).items():
+        print(f"  {label:52s} {mib:9.0f} MiB  (+{mib - previous:.0f})")
+        previous = mib
+
+
+# -- workers ------------------------------------------------------------------------------------------
+
+
+def bench_workers(repeats: int) -> None:
+    spec = REPO / "tests" / "specs" / "tiny.yaml"
+    submission = REPO / "tests" / "plugins" / "toy_camera"
+    runs = tempfile.mkdtemp(prefix="evabench-bench-")
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+
+    def run(*args: str) -> float:
+        out = Path(runs) / str(len(os.listdir(runs)))
+        start = time.perf_counter()
+        # the whole command: start-up (each worker builds its scene) included, as a user waits for it
+        subprocess.run([sys.executable, "-m", "evabench.cli", "run", str(spec), "--submission", str(submission),
+                        "--out", str(out), "--no-frames", *args], check=True, capture_output=True, env=env,
+                       cwd=REPO, timeout=3600)  # fmt: skip
+        seconds = time.perf_counter() - start
+        episodes = len((out / "episodes.jsonl").read_text().splitlines())
+        return seconds / episodes
+
+    print(f"\na whole run: {spec.relative_to(REPO)} (one task, 6-step episodes) with a toy camera policy;"
+          " wall clock per episode, start-up included")  # fmt: skip
+
+    def alternated(a: list[str], b: list[str], rounds: int) -> tuple[float, float]:
+        """Median seconds per episode of the runs a and b, run in turn."""
+        pairs = [(run(*a), run(*b)) for _ in range(rounds)]
+        return statistics.median(x for x, _ in pairs), statistics.median(y for _, y in pairs)
+
+    local_one, local_two = ["--workers", "1"], ["--workers", "2"]
+    try:
+        one, two = alternated(local_one, local_two, max(1, repeats // 10))
+        row("local, 1 worker", one)
+        row("local, 2 workers", two, one, "of 1 worker")
+        ray_two, two_again = alternated([*local_two, "--executor", "ray"], local_two, 1)
+        row("Ray (local cluster), 2 workers", ray_two, two_again, "of local, 2 workers")
+    finally:
+        shutil.rmtree(runs, ignore_errors=True)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(prog="python -m bench", description=__doc__.splitlines()[0])
+    parser.add_argument("--only", nargs="+", choices=SECTIONS, default=list(SECTIONS))
+    parser.add_argument("--repeats", type=int, default=20, help="calls of each side per measurement")
+    parser.add_argument("--quick", action="store_true", help="5 repeats: a check that every section runs")
+    args = parser.parse_args()
+    repeats = 5 if args.quick else args.repeats
+    header()
+    for section in args.only:
+        globals()[f"bench_{section}"](repeats)
+
+
+if __name__ == "__main__":
+    main()
