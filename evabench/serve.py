@@ -401,7 +401,9 @@ def serve(
     cams = ", ".join(f"{c.name} {c.height}x{c.width}" for c in loaded.policy.interface.cameras) or "no cameras"
     previous = None
     if threading.current_thread() is threading.main_thread():
-        previous = signal.signal(signal.SIGTERM, _interrupt)
+        # SIGINT too: a process started with SIGINT ignored (a background job of a script, nohup, some test
+        # runners) inherits that, and Python then leaves it ignored, so Ctrl-C would never stop the server.
+        previous = {sig: signal.signal(sig, _interrupt) for sig in (signal.SIGTERM, signal.SIGINT)}
     try:
         address = server.start()
         # Accepting runs in a thread of its own, so that Ctrl-C, whenever it comes, reaches this one.
@@ -416,8 +418,8 @@ def serve(
         finally:
             server.shutdown()
     finally:
-        if previous is not None:
-            signal.signal(signal.SIGTERM, previous)
+        for sig, handler in (previous or {}).items():
+            signal.signal(sig, handler)
     print("stopped", flush=True)
 
 

@@ -549,6 +549,17 @@ def test_serve_prints_its_address_and_stops_on_ctrl_c():
     assert "serving toy_camera" in s.output and s.output.rstrip().endswith("stopped")
 
 
+def test_serve_stops_on_ctrl_c_even_when_started_with_sigint_ignored():
+    """A background job of a script inherits SIGINT ignored; the server must still stop on it."""
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)  # inherited by the child started now
+    try:
+        s = Server()
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    assert s.interrupt() == 0
+    assert "stopped" in s.output
+
+
 def test_serve_refuses_a_bad_submission_in_one_line(tmp_path):
     out = subprocess.run(
         [sys.executable, "-m", "evabench.serve", str(tmp_path), "--port", "0"],
