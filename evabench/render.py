@@ -196,9 +196,9 @@ def cull_outside_view(scene: mujoco.MjvScene, shape: tuple[int, int]) -> int:
     a visible geom is a mirror or a light casts shadows. Returns the number of geoms left out.
     """
     flags = scene.flags
-    geoms = [scene.geoms[i] for i in range(scene.ngeom)]
     if flags[mujoco.mjtRndFlag.mjRND_SHADOW] and any(scene.lights[i].castshadow for i in range(scene.nlight)):
         return 0
+    geoms = [scene.geoms[i] for i in range(scene.ngeom)]
     view = _GLView.of(scene, shape)
     radius = np.array([g.modelrbound for g in geoms], dtype=np.float64)
     rel = np.array([g.pos for g in geoms], dtype=np.float64).reshape(-1, 3) - view.pos

@@ -294,11 +294,11 @@ class LiberoScene:
             }
             return
         robot.sim.data.qpos[robot._ref_joint_pos_indexes] = robot.init_qpos
-        for target, fresh in ((robot.controller, self._fresh_robot["controller"]), (robot, self._fresh_robot["robot"])):
-            if target is robot.controller:
-                for extra in set(vars(target)) - set(fresh) - {"sim"}:  # made during an episode: gone when fresh
-                    delattr(target, extra)
-            for key, value in fresh.items():
+        controller, fresh = robot.controller, self._fresh_robot["controller"]
+        for extra in set(vars(controller)) - set(fresh) - {"sim"}:  # made during an episode: gone when fresh
+            delattr(controller, extra)
+        for target, state in ((controller, fresh), (robot, self._fresh_robot["robot"])):
+            for key, value in state.items():
                 setattr(target, key, copy.deepcopy(value))
 
     def step(self, action: Sequence[float]) -> None:

@@ -1,6 +1,9 @@
 from __future__ import annotations
 
 import shutil
+import signal
+import subprocess
+import time
 from pathlib import Path
 
 import pytest
@@ -51,3 +54,23 @@ def spatial_scene(smoke_spec, cameras):
     scene = LiberoScene("libero_spatial", 0, variations=smoke_spec.variations, cameras=cameras, antialias=False)
     yield scene
     scene.close()
+
+
+def freeze(proc: subprocess.Popen) -> None:
+    """SIGSTOP a server process and wait until it is stopped (the signal is delivered asynchronously)."""
+    proc.send_signal(signal.SIGSTOP)
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline:
+        with open(f"/proc/{proc.pid}/stat") as stat:
+            if stat.read().rsplit(")", 1)[1].split()[0] in ("T", "t"):
+                return
+        time.sleep(0.01)
+    pytest.fail("the server did not stop")
+
+
+def kill(proc: subprocess.Popen) -> None:
+    """Kill a server process, frozen or not, and reap it."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGCONT)
+        proc.kill()
+    proc.wait(10)

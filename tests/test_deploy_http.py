@@ -22,7 +22,7 @@ from evabench.policies.remote import RemoteConnectionError, RemoteServerError, R
 from evabench.policy import load_policy, task_context
 from evabench.render import Camera
 from evabench.scene import LiberoScene, Observation
-from tests.conftest import REPO
+from tests.conftest import REPO, freeze, kill
 
 EXAMPLE = REPO / "examples" / "http-deploy"
 MINI_SMOKE = REPO / "tests" / "specs" / "mini-smoke.yaml"
@@ -165,21 +165,10 @@ class FakeDeployServer:
         return self._ask("GET", "/log")
 
     def stop(self):
-        """SIGSTOP the server and wait until it is stopped (the signal is delivered asynchronously)."""
-        self.proc.send_signal(signal.SIGSTOP)
-        deadline = time.monotonic() + 10
-        while time.monotonic() < deadline:
-            with open(f"/proc/{self.proc.pid}/stat") as stat:
-                if stat.read().rsplit(")", 1)[1].split()[0] in ("T", "t"):
-                    return
-            time.sleep(0.01)
-        pytest.fail("the server did not stop")
+        freeze(self.proc)
 
     def kill(self):
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGCONT)
-            self.proc.kill()
-        self.proc.wait(10)
+        kill(self.proc)
         self.reader.join(10)
         self.proc.stdout.close()
 

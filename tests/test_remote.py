@@ -29,7 +29,7 @@ from evabench.render import Camera
 from evabench.scene import LiberoScene, Observation
 from evabench.serve import PolicyServer, as_image, proprio_from_state, register
 from evabench.submission import load_submission
-from tests.conftest import REPO
+from tests.conftest import REPO, freeze, kill
 
 TOY = REPO / "tests" / "plugins" / "toy_camera"
 GOOD = REPO / "tests" / "plugins" / "submissions" / "good"
@@ -75,21 +75,10 @@ class Server:
         return None
 
     def stop(self):
-        """SIGSTOP the server and wait until it is stopped (the signal is delivered asynchronously)."""
-        self.proc.send_signal(signal.SIGSTOP)
-        deadline = time.monotonic() + 10
-        while time.monotonic() < deadline:
-            with open(f"/proc/{self.proc.pid}/stat") as stat:
-                if stat.read().rsplit(")", 1)[1].split()[0] in ("T", "t"):
-                    return
-            time.sleep(0.01)
-        pytest.fail("the server did not stop")
+        freeze(self.proc)
 
     def kill(self):
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGCONT)
-            self.proc.kill()
-        self.proc.wait(10)
+        kill(self.proc)
 
     def interrupt(self) -> int:
         self.proc.send_signal(signal.SIGINT)

@@ -33,7 +33,7 @@ from evabench.policy import task_context
 from evabench.render import Camera
 from evabench.run import run_benchmark
 from evabench.scene import LiberoScene
-from tests.conftest import REPO
+from tests.conftest import REPO, freeze, kill
 from tests.plugins.stateful import StatefulPolicy
 from tests.plugins.toy_policies import ToyCameraPolicy
 from tests.test_remote import fake_observation
@@ -206,21 +206,10 @@ class Server:
         return [e for e in entries if kind is None or e["event"] == kind]
 
     def stop(self):
-        """SIGSTOP the server and wait until it is stopped."""
-        self.proc.send_signal(signal.SIGSTOP)
-        deadline = time.monotonic() + 10
-        while time.monotonic() < deadline:
-            with open(f"/proc/{self.proc.pid}/stat") as stat:
-                if stat.read().rsplit(")", 1)[1].split()[0] in ("T", "t"):
-                    return
-            time.sleep(0.01)
-        pytest.fail("the server did not stop")
+        freeze(self.proc)
 
     def kill(self):
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGCONT)
-            self.proc.kill()
-        self.proc.wait(10)
+        kill(self.proc)
 
 
 @pytest.fixture(scope="module")

@@ -122,6 +122,7 @@ from evabench.policies.remote import (
     RemoteTimeout,
     _size,
     _why,
+    check_connection_options,
     libero_state,
     orient,
     resize,
@@ -464,8 +465,7 @@ class DeployServerPolicy:
         unknown = sorted(set(overrides) - set(fields))
         if unknown:
             raise ValueError(f"unknown option(s) {', '.join(unknown)}; a preset's fields are {', '.join(fields)}")
-        if connect_timeout <= 0 or reply_timeout <= 0 or retries < 0 or retry_delay < 0:
-            raise ValueError("connect_timeout and reply_timeout must be > 0, retries and retry_delay >= 0")
+        check_connection_options(connect_timeout, reply_timeout, retries, retry_delay)
         self.preset = dataclasses.replace(PRESETS[preset], **overrides)
         if "://" in host:
             parts = urlsplit(host)

@@ -251,6 +251,41 @@ def _why(exc: BaseException | None) -> str:
     return f"{type(exc).__name__}: {text}" if type(exc).__name__ not in text else text
 
 
+def check_connection_options(connect_timeout: float, reply_timeout: float, retries: int, retry_delay: float) -> None:
+    """The checks every remote client makes of its timeouts and retries (raises ValueError)."""
+    if connect_timeout <= 0 or reply_timeout <= 0 or retries < 0 or retry_delay < 0:
+        raise ValueError("connect_timeout and reply_timeout must be > 0, retries and retry_delay >= 0")
+
+
+def websocket_uri(host: str, port: int | None) -> str:
+    """ws://host:port, or `host` as it is when it is a ws:// or wss:// URI already."""
+    if host.startswith(("ws://", "wss://")):
+        return host
+    return f"ws://{host}" if port is None else f"ws://{host}:{int(port)}"
+
+
+def send_within(ws: ClientConnection, data: bytes, timeout: float) -> None:
+    """Send one frame; a peer that stops reading cannot block it past `timeout` (raises TimeoutError)."""
+    expired = threading.Event()
+
+    def abort() -> None:
+        expired.set()
+        with contextlib.suppress(OSError):
+            ws.socket.shutdown(socket.SHUT_RDWR)
+
+    timer = threading.Timer(timeout, abort)
+    timer.daemon = True
+    timer.start()
+    try:
+        ws.send(data)
+    except _CONNECTION_ERRORS:
+        if expired.is_set():
+            raise TimeoutError from None
+        raise
+    finally:
+        timer.cancel()
+
+
 # -- the policy -----------------------------------------------------------------------------------------
 
 
@@ -278,11 +313,8 @@ class RemotePolicy:
             raise ValueError(f"cameras must be distinct names among {', '.join(IMAGE_KEYS)} (got {list(cameras)})")
         if image_orientation not in ORIENTATIONS:
             raise ValueError(f"unknown image_orientation '{image_orientation}' (choose {', '.join(ORIENTATIONS)})")
-        if connect_timeout <= 0 or reply_timeout <= 0 or retries < 0 or retry_delay < 0:
-            raise ValueError("connect_timeout and reply_timeout must be > 0, retries and retry_delay >= 0")
-        self.uri = host if host.startswith(("ws://", "wss://")) else f"ws://{host}"
-        if port is not None and not host.startswith(("ws://", "wss://")):
-            self.uri += f":{int(port)}"
+        check_connection_options(connect_timeout, reply_timeout, retries, retry_delay)
+        self.uri = websocket_uri(host, port)
         self.cameras = tuple(cameras)
         self.image_size = _size(image_size, "image_size")
         self.render_size = _size(render_size, "render_size") if render_size is not None else self.image_size
@@ -476,22 +508,4 @@ class RemotePolicy:
 
     def _send(self, payload: bytes) -> None:
         """Send one message; a peer that stops reading cannot block it past reply_timeout."""
-        ws = self._ws
-        expired = threading.Event()
-
-        def abort() -> None:
-            expired.set()
-            with contextlib.suppress(OSError):
-                ws.socket.shutdown(socket.SHUT_RDWR)
-
-        timer = threading.Timer(self.reply_timeout, abort)
-        timer.daemon = True
-        timer.start()
-        try:
-            ws.send(payload)
-        except _CONNECTION_ERRORS:
-            if expired.is_set():
-                raise TimeoutError from None
-            raise
-        finally:
-            timer.cancel()
+        send_within(self._ws, payload, self.reply_timeout)

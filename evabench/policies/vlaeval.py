@@ -113,9 +113,12 @@ from evabench.policies.remote import (
     RemoteTimeout,
     _size,
     _why,
+    check_connection_options,
     orient,
     quat_to_axis_angle,
     resize_with_pad,
+    send_within,
+    websocket_uri,
 )
 from evabench.policy import PolicyInterface, TaskContext
 from evabench.render import Camera
@@ -278,28 +281,6 @@ class _Connection:
         return self.seq
 
 
-def _send(ws: ClientConnection, data: bytes, timeout: float) -> None:
-    """Send one frame; a peer that stops reading cannot block it past `timeout` (raises TimeoutError)."""
-    expired = threading.Event()
-
-    def abort() -> None:
-        expired.set()
-        with contextlib.suppress(OSError):
-            ws.socket.shutdown(socket.SHUT_RDWR)
-
-    timer = threading.Timer(timeout, abort)
-    timer.daemon = True
-    timer.start()
-    try:
-        ws.send(data)
-    except _CONNECTION_ERRORS:
-        if expired.is_set():
-            raise TimeoutError from None
-        raise
-    finally:
-        timer.cancel()
-
-
 # -- the policy -----------------------------------------------------------------------------------------
 
 
@@ -327,13 +308,10 @@ class VlaEvalPolicy:
     ):
         if image_format not in IMAGE_FORMATS:
             raise ValueError(f"unknown image_format '{image_format}' (choose {', '.join(IMAGE_FORMATS)})")
-        if connect_timeout <= 0 or reply_timeout <= 0 or retries < 0 or retry_delay < 0:
-            raise ValueError("connect_timeout and reply_timeout must be > 0, retries and retry_delay >= 0")
+        check_connection_options(connect_timeout, reply_timeout, retries, retry_delay)
         if execute_steps is not None and (not isinstance(execute_steps, int) or execute_steps < 1):
             raise ValueError(f"execute_steps must be a positive integer or null (got {execute_steps!r})")
-        self.uri = host if host.startswith(("ws://", "wss://")) else f"ws://{host}"
-        if port is not None and not host.startswith(("ws://", "wss://")):
-            self.uri += f":{int(port)}"
+        self.uri = websocket_uri(host, port)
         self.image_size = _size(image_size, "image_size")
         self.render_size = _size(render_size, "render_size") if render_size is not None else self.image_size
         self.image_format = image_format
@@ -397,7 +375,7 @@ class VlaEvalPolicy:
                     connection = self._connections.get(task.slot) or self._open_slot(task.slot)
                     self._end(connection)
                     seq = connection.next_seq()
-                    _send(connection.ws, pack(EPISODE_START, task_payload(task), seq), self.reply_timeout)
+                    send_within(connection.ws, pack(EPISODE_START, task_payload(task), seq), self.reply_timeout)
                 except (*_CONNECTION_ERRORS, RemoteConnectionError) as exc:
                     self._drop(task.slot)
                     failures.append(exc)
@@ -486,7 +464,7 @@ class VlaEvalPolicy:
                     seq,
                     image_format=self.image_format,
                 )
-                self._guard(lambda c=connection, m=message: _send(c.ws, m, self.reply_timeout))
+                self._guard(lambda c=connection, m=message: send_within(c.ws, m, self.reply_timeout))
                 connection.observations += 1
                 pending.append((connection, seq))
             deadline = time.monotonic() + self.reply_timeout
@@ -569,7 +547,7 @@ class VlaEvalPolicy:
             connection = _Connection(ws=ws, hello={})
             hello = {"harness_version": f"evabench {__version__}", "protocol_version": PROTOCOL_VERSION}
             seq = connection.next_seq()
-            _send(ws, pack(HELLO, hello, seq), self.connect_timeout)
+            send_within(ws, pack(HELLO, hello, seq), self.connect_timeout)
             data = ws.recv(timeout=self.connect_timeout)
             if isinstance(data, str):
                 raise RemoteServerError(f"{self.uri} sent text instead of its hello: {data[-2000:]}")
@@ -616,7 +594,7 @@ class VlaEvalPolicy:
             return
         ended = {"episode": connection.task.episode, "observations": connection.observations}
         connection.task = connection.start_seq = None
-        _send(connection.ws, pack(EPISODE_END, ended, connection.next_seq()), self.reply_timeout)
+        send_within(connection.ws, pack(EPISODE_END, ended, connection.next_seq()), self.reply_timeout)
 
     def _drop(self, slot: int, graceful: bool = False) -> None:
         connection = self._connections.pop(slot, None)
