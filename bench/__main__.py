@@ -9,7 +9,8 @@ its load, the GL renderer and the date, so a table can be read against its condi
   reset     evabench's reset against LIBERO's hard reset (XML rebuild) and soft reset
   render    each render knob: its cost against the default and the image change it makes
   batch     the visuomotor policy: a population of 10 in one act_batch against 10 act calls
-  memory    resident memory of a worker's parts: interpreter, a scene, the visuomotor policy, 4 scenes
+  memory    resident memory of a worker's parts: imports, a scene's env and its GL context, the visuomotor
+            policy, the shadow map's pass, 4 scenes (--memory-baseline COMMIT: the same from that commit)
   workers   a run of a small spec with 1 and 2 local workers, and on a local Ray cluster
 """
 
@@ -250,36 +251,119 @@ def bench_batch(repeats: int) -> None:
 MEMORY_PROBE = r"""
 import json, sys
 from pathlib import Path
+
+submission, spec_path = Path(sys.argv[1]), Path(sys.argv[2])
+out, notes = {}, {}
+
+
 def rss():
     fields = dict(line.split(":", 1) for line in Path("/proc/self/status").read_text().splitlines())
     return int(fields["VmRSS"].split()[0]) / 1024
-out = {"interpreter + evabench": (__import__("evabench"), rss())[1]}
+
+
+def mark(label):
+    out.setdefault(label, rss())
+
+
+import evabench
+
+mark("interpreter + evabench")
+import evabench.render, evabench.scene
+from libero.libero.envs.env_wrapper import ControlEnv
+
+mark("+ LIBERO, robosuite and MuJoCo imported")
+# The first scene's build, split where its renderer is made: before it, the robosuite env with its MjModel and
+# MjData; after it, the GL context with the textures and meshes uploaded.
+renderer_init = evabench.render.SceneRenderer.__init__
+
+
+def hooked(self, model, *args, **kwargs):
+    mark("+ one scene's robosuite env, MjModel and MjData")
+    renderer_init(self, model, *args, **kwargs)
+    mark("+ its renderer for both cameras (GL context, uploads)")
+
+
+evabench.render.SceneRenderer.__init__ = hooked
+from evabench.policy import task_context
 from evabench.render import Camera
 from evabench.scene import LiberoScene
+from evabench.spec import load_spec
+
+spec = load_spec(spec_path)
 cameras = (Camera("agentview", 128, 128), Camera("wrist", 128, 128))
-scenes = [LiberoScene("libero_object", 0, cameras=cameras)]
-scenes[0].reset(0); scenes[0].observe()
-out["+ one scene with both cameras"] = rss()
+
+
+def scene(task):
+    made = LiberoScene("libero_object", task, variations=spec.variations, cameras=cameras)
+    made.reset(0)
+    made.observe()
+    return made
+
+
+scenes = [scene(0)]
+mark("+ the scene built, one observation drawn")
+m, d = scenes[0].model, scenes[0].data
+pixels = [int(m.tex_width[t] * m.tex_height[t]) * (6 if m.tex_type[t] and m.tex_width[t] == m.tex_height[t] else 1)
+          for t in range(m.ntex)]
+notes["MjModel buffer (MiB)"] = m.nbuffer / 2**20
+notes["  of it texture pixels (MiB)"] = m.tex_data.nbytes / 2**20
+notes["  textures as llvmpipe stores them: RGBA + mipmaps (MiB)"] = sum(pixels) * 4 * 4 / 3 / 2**20
+notes["MjData arena in use (MiB)"] = d.maxuse_arena / 2**20
+import torch
+
+mark("+ torch imported")
 from evabench.submission import load_submission
-policy = load_submission(Path(sys.argv[1])).load_policy().policy
-policy.reset(__import__("evabench.policy", fromlist=["x"]).task_context("libero_object", 0, 0))
+
+policy = load_submission(submission).load_policy().policy
+policy.reset(task_context("libero_object", 0, 0))
 policy.act(scenes[0].observe())
-out["+ the visuomotor policy, one act"] = rss()
+mark("+ the visuomotor policy, one act")
+illumination = scenes[0].variations["illumination"]
+scenes[0].reset(0, "illumination", illumination.space.to_physical([0.0] * illumination.space.dim))
+scenes[0].observe()
+mark("+ a lit observation with shadows (the shadow map's pass)")
 for task in (1, 2, 3):
-    scenes.append(LiberoScene("libero_object", task, cameras=cameras)); scenes[-1].reset(0); scenes[-1].observe()
-out["+ 3 more scenes (a worker's cache of 4)"] = rss()
-print(json.dumps(out))
+    scenes.append(scene(task))
+mark("+ 3 more scenes, one observation each (a worker's cache of 4)")
+print(json.dumps({"rss": out, "notes": notes}))
 """
 
+MEMORY_SPEC = REPO / "benchmark_specs" / "eva-libero-v1.yaml"
 
-def bench_memory(repeats: int) -> None:
-    out = subprocess.run([sys.executable, "-c", MEMORY_PROBE, str(REPO / "submissions" / "visuomotor")],
-                         capture_output=True, text=True, timeout=900, cwd=REPO, check=True)  # fmt: skip
-    print("\nresident memory of a worker process, as its parts load (one process, in order)")
-    previous = 0.0
-    for label, mib in json.loads(out.stdout.strip().splitlines()[-1]).items():
-        print(f"  {label:52s} {mib:9.0f} MiB  (+{mib - previous:.0f})")
-        previous = mib
+
+def memory_probe(tree: Path) -> dict:
+    """What the probe measures with evabench imported from `tree` (run there: `python -c` looks first in its folder)."""
+    env = {**os.environ, "PYTHONPATH": str(tree)}
+    args = [sys.executable, "-c", MEMORY_PROBE, str(REPO / "submissions" / "visuomotor"), str(MEMORY_SPEC)]
+    out = subprocess.run(args, capture_output=True, text=True, timeout=1800, cwd=tree, env=env)
+    if out.returncode != 0:
+        raise RuntimeError(f"memory probe failed:\n{out.stderr[-3000:]}")
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def bench_memory(repeats: int, baseline: str | None = None) -> None:
+    """Resident memory as a worker's parts load; beside it, with `baseline`, the same from that commit's evabench."""
+    columns = {"this tree": memory_probe(REPO)}
+    if baseline:
+        with tempfile.TemporaryDirectory(prefix="evabench-baseline-") as tree:
+            archive = subprocess.run(["git", "archive", baseline, "evabench"], cwd=REPO, capture_output=True,
+                                     check=True).stdout  # fmt: skip
+            subprocess.run(["tar", "-x", "-C", tree], input=archive, check=True)
+            columns[baseline] = memory_probe(Path(tree))
+    print(f"\nresident memory (RSS, MiB) of a worker process as its parts load, one process, in order; scenes with"
+          f" {MEMORY_SPEC.name}'s variations")  # fmt: skip
+    print(f"  {'':62s}" + "".join(f"{name:>22s}" for name in columns))
+    labels = list(next(iter(columns.values()))["rss"])
+    previous = dict.fromkeys(columns, 0.0)
+    for label in labels:
+        cells = []
+        for name, probe in columns.items():
+            mib = probe["rss"][label]
+            cells.append(f"{mib:9.0f} ({mib - previous[name]:+6.0f})")
+            previous[name] = mib
+        print(f"  {label:62s}" + "".join(f"{cell:>22s}" for cell in cells))
+    for label in next(iter(columns.values()))["notes"]:
+        print(f"  {label:62s}" + "".join(f"{probe['notes'][label]:>22.0f}" for probe in columns.values()))
 
 
 # -- workers ------------------------------------------------------------------------------------------
@@ -326,11 +410,15 @@ def main() -> None:
     parser.add_argument("--only", nargs="+", choices=SECTIONS, default=list(SECTIONS))
     parser.add_argument("--repeats", type=int, default=20, help="calls of each side per measurement")
     parser.add_argument("--quick", action="store_true", help="5 repeats: a check that every section runs")
+    parser.add_argument("--memory-baseline", metavar="COMMIT", help="memory: also measure this commit's evabench")
     args = parser.parse_args()
     repeats = 5 if args.quick else args.repeats
     header()
     for section in args.only:
-        globals()[f"bench_{section}"](repeats)
+        if section == "memory":
+            bench_memory(repeats, args.memory_baseline)
+        else:
+            globals()[f"bench_{section}"](repeats)
 
 
 if __name__ == "__main__":
