@@ -24,6 +24,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
+from evabench import memory
 from evabench import suites as libero_suites
 from evabench.errors import UserError
 from evabench.render import AddedLight, Camera, SceneRenderer
@@ -186,9 +187,12 @@ class LiberoScene:
         self._fresh_robot: dict[str, dict[str, Any]] | None = None
         self._hand_body = self.model.body(self.robot.robot_model.eef_name).id
         self._substeps = int(round(self.env.control_timestep / self.env.model_timestep))
+        # What the build left behind goes back (evabench/memory.py): a LIBERO-Object scene holds 0.6 GiB less.
+        memory.give_back_build_memory()
         self.renderer = (
             SceneRenderer(self.model, cameras, antialias=antialias, added_light=self.added_light) if cameras else None
         )
+        memory.trim()  # the uploads' scratch
         self.steps = 0
 
     @property
