@@ -33,6 +33,7 @@ import mujoco
 import numpy as np
 
 from evabench.errors import UserError
+from evabench.render_context import RenderContext
 
 #: Camera names a policy may ask for, with the robosuite names they stand for.
 CAMERA_ALIASES = {"agentview": "agentview", "wrist": "robot0_eye_in_hand"}
@@ -73,7 +74,7 @@ class AddedLight(Protocol):
 
 
 class SceneRenderer:
-    """Renders a fixed set of cameras; one GL context per distinct image size."""
+    """Renders a fixed set of cameras, all in one GL context (evabench/render_context.py)."""
 
     def __init__(
         self,
@@ -92,17 +93,18 @@ class SceneRenderer:
                 raise UserError(f"unknown camera '{cam.name}' (known: {', '.join([*CAMERA_ALIASES, *known])})")
         model.vis.quality.offsamples = 4 if antialias else 0
         model.vis.quality.numquads = BOX_SUBDIVISIONS
-        for cam in self.cameras:
-            model.vis.global_.offheight = max(model.vis.global_.offheight, cam.height, SHADOW_MAP_SIZE)
-            model.vis.global_.offwidth = max(model.vis.global_.offwidth, cam.width, SHADOW_MAP_SIZE)
         self.option = mujoco.MjvOption()
         self.option.geomgroup[:] = 0
         self.option.geomgroup[1:3] = 1
+        # One GL context for every size drawn, the shadow map's included (evabench/render_context.py).
+        height = max([cam.height for cam in self.cameras] + [SHADOW_MAP_SIZE])
+        width = max([cam.width for cam in self.cameras] + [SHADOW_MAP_SIZE])
+        self._context = RenderContext(model, height, width)
         self._renderers: dict[tuple[int, int], mujoco.Renderer] = {}
         for cam in self.cameras:
             size = (cam.height, cam.width)
             if size not in self._renderers:
-                self._renderers[size] = mujoco.Renderer(model, height=cam.height, width=cam.width)
+                self._renderers[size] = self._context.renderer(cam.height, cam.width)
 
     def render(self, data: mujoco.MjData) -> dict[str, np.ndarray]:
         light = self.added_light() if self.added_light is not None else None
@@ -142,7 +144,7 @@ class SceneRenderer:
         m = self.model
         key = (SHADOW_MAP_SIZE, SHADOW_MAP_SIZE)
         if key not in self._renderers:
-            self._renderers[key] = mujoco.Renderer(m, height=SHADOW_MAP_SIZE, width=SHADOW_MAP_SIZE)
+            self._renderers[key] = self._context.renderer(SHADOW_MAP_SIZE, SHADOW_MAP_SIZE)
         renderer = self._renderers[key]
         view = mujoco.MjvCamera()
         view.type = mujoco.mjtCamera.mjCAMERA_FREE
