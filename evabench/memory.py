@@ -1,8 +1,14 @@
-"""Native memory a worker gives back once a scene is built.
+"""Native memory a worker gives back once a scene is built, and the model data only a renderer reads, on disk.
 
 Compiling a LIBERO scene leaves about 600 MiB resident that nothing reads again: MuJoCo's asset cache
 (decoded textures and meshes, kept for the next compile), the parsed XML of the last model it loaded
 (kept for `mj_saveLastXML`) and glibc's free pages. `give_back_build_memory()` frees them.
+
+The model keeps every texture's pixels and the meshes' normals and texture coordinates (170 MiB for
+LIBERO-Object's task 0) though only a renderer's upload reads them. `keep_render_data_on_disk(model)`
+moves them into private mappings of an unlinked temporary file: every reader still sees the same bytes,
+the kernel reads them back from the file when they are read, and `evict_render_data(model)` drops them
+from the resident set after an upload.
 """
 
 from __future__ import annotations
@@ -10,11 +16,20 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import ctypes.util
+import mmap
+import tempfile
+import weakref
 from pathlib import Path
 
 import mujoco
+import numpy as np
 
 _libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+_libc.mmap.restype = ctypes.c_void_p
+_libc.mmap.argtypes = (ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int, ctypes.c_int, ctypes.c_int, ctypes.c_long)
+_libc.madvise.argtypes = (ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int)
+_MAP_FIXED = 0x10
+_MADV_DONTNEED = 4
 
 
 def _mujoco_library() -> ctypes.CDLL:
@@ -41,4 +56,79 @@ def trim() -> None:
         _libc.malloc_trim(0)
 
 
-__all__ = ["give_back_build_memory", "trim"]
+#: Model arrays only a renderer's upload reads: the textures' pixels and the meshes' normals and texture coordinates.
+RENDER_DATA = ("tex_data", "mesh_normal", "mesh_texcoord", "mesh_facenormal", "mesh_facetexcoord")
+
+_on_disk: weakref.WeakKeyDictionary[mujoco.MjModel, list[tuple[int, int]]] = weakref.WeakKeyDictionary()
+
+
+def _in_own_mapping(start: int, end: int) -> bool:
+    """Whether [start, end) lies inside one anonymous mapping other than the brk heap (a large malloc's own)."""
+    for line in Path("/proc/self/maps").read_text().splitlines():
+        fields = line.split()
+        low, high = (int(x, 16) for x in fields[0].split("-"))
+        if low <= start < high:
+            return end <= high and len(fields) == 5  # no path, not [heap] or [stack]
+    return False
+
+
+def _whole_pages(array: np.ndarray) -> tuple[int, int]:
+    page = mmap.PAGESIZE
+    address = array.ctypes.data
+    return -(-address // page) * page, (address + array.nbytes) // page * page
+
+
+def keep_render_data_on_disk(model: mujoco.MjModel) -> bool:
+    """Back the model's `RENDER_DATA` by a temporary file instead of memory; False where that cannot be done.
+
+    The arrays stay where they are and read the same; only their pages change hands, from anonymous memory
+    to a private (copy-on-write) mapping of the file. Nothing writes them after the compile.
+    """
+    if model in _on_disk:
+        return True
+    ranges = []
+    for name in RENDER_DATA:
+        array = np.asarray(getattr(model, name))
+        start, end = _whole_pages(array)
+        if end - start >= 16 * mmap.PAGESIZE and _in_own_mapping(start, end):
+            ranges.append((array, start, end))
+    if not ranges:
+        return False
+    mapped = []
+    try:
+        with tempfile.TemporaryFile() as file:  # unlinked at once; the mappings keep it until the model is freed
+            for array, start, end in ranges:
+                offset = start - array.ctypes.data
+                file.write(memoryview(array.reshape(-1).view(np.uint8))[offset : offset + end - start])
+            file.flush()
+            at = 0
+            for _, start, end in ranges:
+                flags = mmap.MAP_PRIVATE | _MAP_FIXED
+                got = _libc.mmap(start, end - start, mmap.PROT_READ | mmap.PROT_WRITE, flags, file.fileno(), at)
+                if got != start:
+                    raise RuntimeError(f"could not map model data onto its copy on disk (errno {ctypes.get_errno()})")
+                mapped.append((start, end - start))
+                at += end - start
+    except OSError:
+        if mapped:
+            raise
+        return False
+    _on_disk[model] = mapped
+    return True
+
+
+def evict_render_data(model: mujoco.MjModel) -> None:
+    """Drop the model's `RENDER_DATA` pages from the resident set, if they are kept on disk (else nothing).
+
+    They are clean copies of the file's pages: dropped, they are read back from it when next read.
+    """
+    for start, length in _on_disk.get(model, ()):
+        _libc.madvise(ctypes.c_void_p(start), length, _MADV_DONTNEED)
+
+
+def render_data_on_disk(model: mujoco.MjModel) -> bool:
+    return model in _on_disk
+
+
+__all__ = ["RENDER_DATA", "evict_render_data", "give_back_build_memory", "keep_render_data_on_disk",
+           "render_data_on_disk", "trim"]  # fmt: skip

@@ -27,6 +27,8 @@ import mujoco
 import numpy as np
 from mujoco.rendering.classic import gl_context
 
+from evabench import memory
+
 #: MuJoCo's default MjvScene capacity, as `mujoco.Renderer` makes it.
 MAX_GEOM = 10000
 
@@ -165,6 +167,7 @@ class RenderContext:
         finally:
             model.tex_width[:], model.tex_height[:] = saved[0], saved[1]
             vis.offwidth, vis.offheight, quality.shadowsize = saved[2:]
+        memory.evict_render_data(model)  # what the upload read back from disk leaves the resident set again
         if taken:
             from OpenGL import GL
 

@@ -187,7 +187,9 @@ class LiberoScene:
         self._fresh_robot: dict[str, dict[str, Any]] | None = None
         self._hand_body = self.model.body(self.robot.robot_model.eef_name).id
         self._substeps = int(round(self.env.control_timestep / self.env.model_timestep))
-        # What the build left behind goes back (evabench/memory.py): a LIBERO-Object scene holds 0.6 GiB less.
+        # The build's leftovers go back, and the model data only a renderer reads moves to disk, whence the
+        # renderer's upload reads it (evabench/memory.py): a LIBERO-Object scene holds 0.8 GiB less.
+        memory.keep_render_data_on_disk(self.model)
         memory.give_back_build_memory()
         self.renderer = (
             SceneRenderer(self.model, cameras, antialias=antialias, added_light=self.added_light) if cameras else None

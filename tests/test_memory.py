@@ -1,7 +1,8 @@
-"""What a built scene gives back: MuJoCo's asset cache and last XML, glibc's free pages."""
+"""What a built scene gives back: MuJoCo's asset cache and last XML, and its texture pixels' pages."""
 
 from __future__ import annotations
 
+import hashlib
 from pathlib import Path
 
 import mujoco
@@ -26,6 +27,30 @@ def model_with(texture: str) -> mujoco.MjModel:
     return mujoco.MjModel.from_xml_string(xml)
 
 
+#: 48 MiB of pixels: more than glibc serves from its heap, so the model's buffer is a mapping of its own.
+LARGE = '<texture name="large" type="2d" builtin="checker" width="4096" height="4096" rgb1="1 0 0" rgb2="0 0 1"/>'
+
+
+def mapping_of(address: int) -> dict[str, str]:
+    """The /proc/self/smaps entry of the mapping holding `address`: its header line and fields."""
+    entry: dict[str, str] | None = None
+    for line in Path("/proc/self/smaps").read_text().splitlines():
+        head = line.split()[0]
+        if "-" in head and ":" not in head:
+            low, high = (int(x, 16) for x in head.split("-"))
+            entry = {"line": line} if low <= address < high else None
+        elif entry is not None:
+            key, value = line.split(":", 1)
+            entry[key] = value.strip()
+            if key == "VmFlags":
+                return entry
+    raise AssertionError(f"no mapping holds {address:#x}")
+
+
+def digest(model: mujoco.MjModel) -> str:
+    return hashlib.sha256(np.asarray(model.tex_data)).hexdigest()
+
+
 def test_give_back_build_memory_empties_mujocos_asset_cache(tmp_path):
     textured_model(tmp_path)
     cache = mujoco.mj_getCache()
@@ -34,9 +59,38 @@ def test_give_back_build_memory_empties_mujocos_asset_cache(tmp_path):
     assert mujoco.mj_getCacheSize(cache) == 0
 
 
+def test_texture_pixels_on_disk_read_the_same_and_leave_the_resident_set():
+    model = model_with(LARGE)
+    before = digest(model)
+    assert memory.keep_render_data_on_disk(model)
+    assert memory.render_data_on_disk(model)
+    middle = np.asarray(model.tex_data).ctypes.data + model.ntexdata // 2
+    assert "(deleted)" in mapping_of(middle)["line"], "the pages are a mapping of an unlinked file"
+    assert digest(model) == before  # read back from the file
+    assert mapping_of(middle)["Rss"] != "0 kB"
+    memory.evict_render_data(model)
+    assert mapping_of(middle)["Rss"] == "0 kB"
+    assert digest(model) == before
+    assert memory.keep_render_data_on_disk(model), "a second call is a no-op"
+
+
+def test_a_model_without_room_for_whole_pages_keeps_its_textures_in_memory():
+    model = model_with('<texture name="small" type="2d" builtin="checker" width="8" height="8"/>')
+    assert not memory.keep_render_data_on_disk(model)
+    assert not memory.render_data_on_disk(model)
+    memory.evict_render_data(model)  # nothing to drop: the pixels stay
+    assert np.asarray(model.tex_data).any()
+
+
 @pytest.mark.slow
-def test_a_built_scene_holds_no_asset_cache(cameras):
+def test_a_built_scene_holds_no_asset_cache_and_what_only_its_renderer_reads_on_disk(cameras):
     from evabench.scene import LiberoScene
 
-    with LiberoScene("libero_object", 0, cameras=cameras):
+    with LiberoScene("libero_object", 0, cameras=cameras) as scene:
         assert mujoco.mj_getCacheSize(mujoco.mj_getCache()) == 0
+        assert memory.render_data_on_disk(scene.model)
+        for name in memory.RENDER_DATA:
+            array = np.asarray(getattr(scene.model, name))
+            mapping = mapping_of(array.ctypes.data + array.nbytes // 2)
+            assert "(deleted)" in mapping["line"], name
+            assert mapping["Rss"] == "0 kB", f"{name}: the renderer's upload read it back; it drops it after"
