@@ -62,13 +62,17 @@ RENDER_DATA = ("tex_data", "mesh_normal", "mesh_texcoord", "mesh_facenormal", "m
 _on_disk: weakref.WeakKeyDictionary[mujoco.MjModel, list[tuple[int, int]]] = weakref.WeakKeyDictionary()
 
 
-def _in_own_mapping(start: int, end: int) -> bool:
-    """Whether [start, end) lies inside one anonymous mapping other than the brk heap (a large malloc's own)."""
+def _in_one_anonymous_mapping(start: int, end: int) -> bool:
+    """Whether [start, end) lies inside one anonymous mapping: a large malloc's own, or glibc's heap.
+
+    In the heap, the pages stay mapped from the file after the model is freed and glibc reuses them:
+    private, they read and write as memory does (glibc zeroes what it hands out by calloc from there).
+    """
     for line in Path("/proc/self/maps").read_text().splitlines():
         fields = line.split()
         low, high = (int(x, 16) for x in fields[0].split("-"))
         if low <= start < high:
-            return end <= high and len(fields) == 5  # no path, not [heap] or [stack]
+            return end <= high and (len(fields) == 5 or fields[5] == "[heap]")
     return False
 
 
@@ -82,7 +86,7 @@ def keep_render_data_on_disk(model: mujoco.MjModel) -> bool:
     """Back the model's `RENDER_DATA` by a temporary file instead of memory; False where that cannot be done.
 
     The arrays stay where they are and read the same; only their pages change hands, from anonymous memory
-    to a private (copy-on-write) mapping of the file. Nothing writes them after the compile.
+    to a private (copy-on-write) mapping of the file: a write still lands in memory, and stays there.
     """
     if model in _on_disk:
         return True
@@ -90,7 +94,7 @@ def keep_render_data_on_disk(model: mujoco.MjModel) -> bool:
     for name in RENDER_DATA:
         array = np.asarray(getattr(model, name))
         start, end = _whole_pages(array)
-        if end - start >= 16 * mmap.PAGESIZE and _in_own_mapping(start, end):
+        if end - start >= 16 * mmap.PAGESIZE and _in_one_anonymous_mapping(start, end):
             ranges.append((array, start, end))
     if not ranges:
         return False
@@ -120,10 +124,25 @@ def keep_render_data_on_disk(model: mujoco.MjModel) -> bool:
 def evict_render_data(model: mujoco.MjModel) -> None:
     """Drop the model's `RENDER_DATA` pages from the resident set, if they are kept on disk (else nothing).
 
-    They are clean copies of the file's pages: dropped, they are read back from it when next read.
+    Only pages that are still the file's are dropped (the kernel reads them back from it when next read);
+    a page something wrote to is memory of its own now, and stays.
     """
     for start, length in _on_disk.get(model, ()):
-        _libc.madvise(ctypes.c_void_p(start), length, _MADV_DONTNEED)
+        for run_start, run_length in _file_page_runs(start, length):
+            _libc.madvise(ctypes.c_void_p(run_start), run_length, _MADV_DONTNEED)
+
+
+def _file_page_runs(start: int, length: int) -> list[tuple[int, int]]:
+    """(start, length) of each run of resident pages in [start, start + length) still mapped from the file."""
+    page = mmap.PAGESIZE
+    with open("/proc/self/pagemap", "rb") as pagemap:  # one 64-bit entry per page
+        pagemap.seek(start // page * 8)
+        entries = np.frombuffer(pagemap.read(length // page * 8), dtype=np.uint64)
+    resident = (entries >> np.uint64(63)) & np.uint64(1)
+    from_file = (entries >> np.uint64(61)) & np.uint64(1)  # cleared once a write made the page a private copy
+    drop = np.concatenate([[0], (resident & from_file).astype(np.int8), [0]])
+    edges = np.flatnonzero(np.diff(drop))
+    return [(start + int(a) * page, int(b - a) * page) for a, b in zip(edges[::2], edges[1::2], strict=True)]
 
 
 def render_data_on_disk(model: mujoco.MjModel) -> bool:

@@ -135,7 +135,8 @@ class RenderContext:
         self.height, self.width = height, width
         self.shadows = bool(model.light_castshadow.any())
         self.users = 0
-        self._textures: dict[TextureKey, list[int]] = {}
+        # Textures are shared by content: across contexts in the share group, else within this context.
+        self._textures: dict[TextureKey, list[int]] = _shared.textures if _sharing() else {}
         self.gl = _new_gl_context(width, height)
         self.gl.make_current()
         self._shared_textures: list[tuple[int, TextureKey]] = []
@@ -145,8 +146,6 @@ class RenderContext:
 
     def _make(self, model: mujoco.MjModel) -> mujoco.MjrContext:
         """MuJoCo's context for the model, with only the textures no other context holds uploaded in full."""
-        # Textures are shared by content: across contexts in the share group, else within this context.
-        self._textures = _shared.textures if _sharing() else {}
         used = sorted(used_textures(model))
         keys = {t: _shared.key(model, t) for t in used}
         taken, first = set(), set()
@@ -208,7 +207,7 @@ class RenderContext:
 class _Renderer(mujoco.Renderer):
     """`mujoco.Renderer` drawing in a `RenderContext` rather than in a GL context of its own."""
 
-    def __init__(self, context: RenderContext, height: int, width: int):  # noqa: D107 (mujoco.Renderer's fields)
+    def __init__(self, context: RenderContext, height: int, width: int):  # mujoco.Renderer's fields, no context
         self._context = context
         self._gl_context = context.gl
         self._mjr_context = context.mjr

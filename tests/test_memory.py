@@ -27,7 +27,7 @@ def model_with(texture: str) -> mujoco.MjModel:
     return mujoco.MjModel.from_xml_string(xml)
 
 
-#: 48 MiB of pixels: more than glibc serves from its heap, so the model's buffer is a mapping of its own.
+#: 48 MiB of pixels.
 LARGE = '<texture name="large" type="2d" builtin="checker" width="4096" height="4096" rgb1="1 0 0" rgb2="0 0 1"/>'
 
 
@@ -72,6 +72,17 @@ def test_texture_pixels_on_disk_read_the_same_and_leave_the_resident_set():
     assert mapping_of(middle)["Rss"] == "0 kB"
     assert digest(model) == before
     assert memory.keep_render_data_on_disk(model), "a second call is a no-op"
+
+
+def test_a_write_to_data_on_disk_stays_through_evictions():
+    model = model_with(LARGE)
+    assert memory.keep_render_data_on_disk(model)
+    pixels = np.asarray(model.tex_data)
+    pixels[model.ntexdata // 2] ^= 0xFF
+    written = digest(model)
+    memory.evict_render_data(model)
+    assert mapping_of(pixels.ctypes.data + model.ntexdata // 2)["Rss"] == "4 kB", "only the written page stays"
+    assert digest(model) == written
 
 
 def test_a_model_without_room_for_whole_pages_keeps_its_textures_in_memory():
