@@ -5,9 +5,10 @@ machine shared with other work slows both alike; medians throughout. The header 
 its load, the GL renderer and the date, so a table can be read against its conditions. Sections:
 
   step      an evabench step against a bare LIBERO loop (OffScreenRenderEnv, the same actions),
-            under the stock render setting (4x multisampling) and the fast one (none)
+            under the stock profile, the stock profile without anti-aliasing (the lite spec's), and fast
   reset     evabench's reset against LIBERO's hard reset (XML rebuild) and soft reset
   render    each render knob: its cost against the default and the image change it makes
+  profiles  the fast render profile and each of its knobs alone: cost and image change, clean and lit
   batch     the visuomotor policy: a population of 10 in one act_batch against 10 act calls
   memory    resident memory of a worker's parts: interpreter, a scene, the visuomotor policy, 4 scenes
   workers   a run of a small spec with 1 and 2 local workers, and on a local Ray cluster
@@ -32,10 +33,10 @@ from pathlib import Path
 import numpy as np
 
 import evabench  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
-from evabench.render import Camera
+from evabench.render import PROFILES, STOCK_DRAWING, Camera, Drawing
 
 REPO = Path(__file__).resolve().parents[1]
-SECTIONS = ("step", "reset", "render", "batch", "memory", "workers")
+SECTIONS = ("step", "reset", "render", "profiles", "batch", "memory", "workers")
 SUITE, TASK = "libero_object", 0
 SIZE = 128
 
@@ -90,13 +91,13 @@ def stock_env():
     return env
 
 
-def step_pair(antialias: bool, repeats: int) -> tuple[float, float]:
+def step_pair(drawing: Drawing, repeats: int) -> tuple[float, float]:
     """Seconds per step of evabench (step + observe) and of LIBERO's OffScreenRenderEnv.step, same actions."""
     from evabench.scene import LiberoScene
 
     env = stock_env()
     scene = LiberoScene(SUITE, TASK, cameras=(Camera("agentview", SIZE, SIZE), Camera("wrist", SIZE, SIZE)),
-                        antialias=antialias)  # fmt: skip
+                        drawing=drawing)  # fmt: skip
     scene.reset(0)
     stream = iter(np.tile(actions(50), (2 * repeats + 4, 1)))
 
@@ -113,8 +114,9 @@ def step_pair(antialias: bool, repeats: int) -> tuple[float, float]:
 
 def bench_step(repeats: int) -> None:
     print("\nstep: physics and both cameras' images, the same actions, against LIBERO's OffScreenRenderEnv.step")
-    for antialias, name in ((True, "stock render (4x multisampling)"), (False, "fast render (no multisampling)")):
-        t_ours, t_theirs = step_pair(antialias, repeats)
+    for drawing, name in ((STOCK_DRAWING, "stock profile"), (Drawing(antialias=False), "stock, no anti-aliasing"),
+                          (PROFILES["fast"].drawing, "fast profile")):  # fmt: skip
+        t_ours, t_theirs = step_pair(drawing, repeats)
         row(f"evabench step + observe, {name}", t_ours, t_theirs, f"of LIBERO's, {t_theirs * 1e3:.1f} ms beside it")
 
 
@@ -177,7 +179,7 @@ def render_knobs(suite: str, repeats: int) -> None:
 
     variations = load_spec(REPO / "benchmark_specs" / "smoke.yaml").variations
     cameras = (Camera("agentview", SIZE, SIZE), Camera("wrist", SIZE, SIZE))
-    scene = LiberoScene(suite, TASK, variations=variations, cameras=cameras, antialias=False)
+    scene = LiberoScene(suite, TASK, variations=variations, cameras=cameras, drawing=Drawing(antialias=False))
     scene.reset(1)
     reference = scene.observe().images
     real_cull = render.cull_outside_view
@@ -196,12 +198,12 @@ def render_knobs(suite: str, repeats: int) -> None:
         images = turned()
         change = ", ".join(f"{k} {np.abs(v.astype(int) - reference[k]).mean():.3f}" for k, v in images.items())
         row(label, t_knob, t_default, f"image change: {change} levels")
-    lit = LiberoScene(suite, TASK, variations=variations, cameras=cameras, antialias=False)
+    lit = LiberoScene(suite, TASK, variations=variations, cameras=cameras, drawing=Drawing(antialias=False))
     lit.reset(1, "illumination", (0.05, -0.1, 0.15, 1.5))
     t_lit, t_clean = interleaved(lit.observe, scene.observe, repeats)
     row("default render of a clean step", t_clean)
     row("an illumination step (the added light's pass)", t_lit, t_clean, "of a clean one")
-    stock = LiberoScene(suite, TASK, cameras=cameras, antialias=True)
+    stock = LiberoScene(suite, TASK, cameras=cameras, drawing=Drawing(antialias=True))
     stock.reset(1)
     t_stock, t_fast = interleaved(stock.observe, scene.observe, repeats)
     change = np.abs(stock.observe().images["agentview"].astype(int) - reference["agentview"]).mean()
@@ -214,6 +216,54 @@ def bench_render(repeats: int) -> None:
     print("\nrender knobs: both cameras at a fixed state; cost against the default, and the image change")
     for suite in ("libero_object", "libero_spatial"):
         render_knobs(suite, repeats)
+
+
+# -- profiles -----------------------------------------------------------------------------------------
+
+#: Against the lite spec's drawing (the stock profile without anti-aliasing): the fast profile's knobs one
+#: at a time, other mesh pitches, and the whole profile.
+PROFILE_STEPS = (
+    ("mirror reflections off", Drawing(antialias=False, reflections=False)),
+    ("boxes of 4x4 quads (MuJoCo's default)", Drawing(antialias=False, box_quads=4)),
+    *((f"meshes clustered at {mm:g} mm", Drawing(antialias=False, mesh_cell_mm=mm)) for mm in (2.0, 3.0, 4.0)),
+    (f"the fast profile v{PROFILES['fast'].version}, all of it", PROFILES["fast"].drawing),
+)
+
+
+def profile_rows(suite: str, repeats: int) -> None:
+    from evabench.render import SceneRenderer
+    from evabench.scene import LiberoScene
+    from evabench.spec import load_spec
+
+    variations = load_spec(REPO / "benchmark_specs" / "smoke.yaml").variations
+    cameras = (Camera("agentview", SIZE, SIZE), Camera("wrist", SIZE, SIZE))
+    scene = LiberoScene(suite, TASK, variations=variations, cameras=cameras, drawing=Drawing(antialias=False))
+
+    def drawn(renderer):
+        return lambda: renderer.render(scene.data)
+
+    stock = SceneRenderer(scene.model, cameras, drawing=STOCK_DRAWING, added_light=scene.added_light)
+    print(f" {suite}")
+    for state, reset in (("clean", (1,)), ("lit", (1, "illumination", (0.05, -0.1, 0.15, 1.5)))):
+        scene.reset(*reset)
+        base, truth = scene.renderer.render(scene.data), stock.render(scene.data)
+        for label, drawing in PROFILE_STEPS:
+            other = SceneRenderer(scene.model, cameras, drawing=drawing, added_light=scene.added_light)
+            t_base, t_other = interleaved(drawn(scene.renderer), drawn(other), repeats)
+            images = other.render(scene.data)
+            lite = np.mean([np.abs(v.astype(int) - base[k]).mean() for k, v in images.items()])
+            stocks = np.mean([np.abs(v.astype(int) - truth[k]).mean() for k, v in images.items()])
+            row(f"{state}: {label}", t_other, t_base, f"image change {lite:.3f} levels ({stocks:.3f} from stock)")
+            other.close()
+    stock.close()
+    scene.close()
+
+
+def bench_profiles(repeats: int) -> None:
+    print("\nrender profiles: both cameras at a fixed state, against the lite spec's drawing (stock, no")
+    print("anti-aliasing); mean image change over both cameras, from it and from the stock profile's image")
+    for suite in ("libero_object", "libero_spatial"):
+        profile_rows(suite, repeats)
 
 
 # -- batch --------------------------------------------------------------------------------------------
@@ -254,7 +304,7 @@ def rss():
     fields = dict(line.split(":", 1) for line in Path("/proc/self/status").read_text().splitlines())
     return int(fields["VmRSS"].split()[0]) / 1024
 out = {"interpreter + evabench": (__import__("evabench"), rss())[1]}
-from evabench.render import Camera
+from evabench.render import Camera, Drawing
 from evabench.scene import LiberoScene
 cameras = (Camera("agentview", 128, 128), Camera("wrist", 128, 128))
 scenes = [LiberoScene("libero_object", 0, cameras=cameras)]

@@ -40,7 +40,7 @@ import numpy as np
 
 from evabench.errors import UserError
 from evabench.policy import PolicyInterface, TaskContext, as_action_chunk, task_context
-from evabench.render import Camera
+from evabench.render import Camera, Drawing
 from evabench.scene import Observation
 
 PLAN_FILE = "demos.json"
@@ -154,9 +154,8 @@ class Collector:
         if task not in self.scenes:
             for old in self.scenes.values():
                 old.close()
-            self.scenes = {
-                task: LiberoScene(self.plan.suite, task, cameras=self.plan.cameras, antialias=self.plan.antialias)
-            }
+            drawing = Drawing(antialias=self.plan.antialias)
+            self.scenes = {task: LiberoScene(self.plan.suite, task, cameras=self.plan.cameras, drawing=drawing)}
         return self.scenes[task]
 
     def collect(self, task: int, init: int, folder: Path) -> dict[str, Any]:

@@ -31,7 +31,7 @@ def film(worker, record: dict[str, Any], spec) -> tuple[np.ndarray, bool]:
 
     job = job_from(record, spec)
     scene = worker.scene(job.suite, job.task)
-    camera = SceneRenderer(scene.model, [FRAME_CAMERA], antialias=spec.render.antialias, added_light=scene.added_light)
+    camera = SceneRenderer(scene.model, [FRAME_CAMERA], drawing=spec.render.drawing, added_light=scene.added_light)
     every = max(1, record["steps"] // (FRAMES_PER_STRIP - 1))
     frames: list[np.ndarray] = []
 

@@ -47,6 +47,49 @@ SHADOW_MAP_SIZE = 256
 
 
 @dataclass(frozen=True)
+class Drawing:
+    """How the cameras draw a scene: the knobs a render profile sets. The defaults are the stock profile's."""
+
+    antialias: bool = True
+    """Multisample anti-aliasing (MuJoCo's offsamples=4), as stock LIBERO renders."""
+    reflections: bool = True
+    """Mirror reflections (MuJoCo draws the scene a second time for a reflective plane or box in view)."""
+    mesh_cell_mm: float = 0.0
+    """Meshes drawn simplified by vertex clustering on a grid of this pitch (mm); 0 draws them whole. Physics,
+    contacts and every privileged quantity use the full meshes: only what the GL context draws changes."""
+    box_quads: int = BOX_SUBDIVISIONS
+    """Quads per face edge of a box (MuJoCo's `numquads`); the added light is per pixel and needs none."""
+
+
+@dataclass(frozen=True)
+class RenderProfile:
+    """A named, versioned set of drawing knobs. A profile's knobs never change under its version."""
+
+    name: str
+    version: int
+    drawing: Drawing
+    about: str
+
+
+#: The stock profile's drawing: LIBERO's own image.
+STOCK_DRAWING = Drawing()
+
+#: The render profiles a spec can name. `fast`'s image change against `stock` is measured by `python -m bench
+#: --only profiles` (bench/README.md).
+PROFILES = {
+    "stock": RenderProfile(
+        "stock", 1, STOCK_DRAWING, "LIBERO's own image (4x multisampling), within a level of it on average"
+    ),
+    "fast": RenderProfile(
+        "fast",
+        1,
+        Drawing(antialias=False, reflections=False, mesh_cell_mm=3.0, box_quads=4),
+        "no anti-aliasing, no mirror reflections, meshes clustered at 3 mm, boxes of 4x4 quads (for CPU work)",
+    ),
+}
+
+
+@dataclass(frozen=True)
 class Camera:
     """A camera a policy observes: which one, and the image size."""
 
@@ -80,18 +123,17 @@ class SceneRenderer:
         model: mujoco.MjModel,
         cameras: Sequence[Camera],
         *,
-        antialias: bool,
+        drawing: Drawing = STOCK_DRAWING,
         added_light: Callable[[], AddedLight | None] | None = None,
     ):
         self.model = model
+        self.drawing = drawing
         self.added_light = added_light
         self.cameras = tuple(cameras)
         for cam in self.cameras:
             if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, cam.mujoco_name) < 0:
                 known = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_CAMERA, i) for i in range(model.ncam)]
                 raise UserError(f"unknown camera '{cam.name}' (known: {', '.join([*CAMERA_ALIASES, *known])})")
-        model.vis.quality.offsamples = 4 if antialias else 0
-        model.vis.quality.numquads = BOX_SUBDIVISIONS
         for cam in self.cameras:
             model.vis.global_.offheight = max(model.vis.global_.offheight, cam.height, SHADOW_MAP_SIZE)
             model.vis.global_.offwidth = max(model.vis.global_.offwidth, cam.width, SHADOW_MAP_SIZE)
@@ -99,10 +141,23 @@ class SceneRenderer:
         self.option.geomgroup[:] = 0
         self.option.geomgroup[1:3] = 1
         self._renderers: dict[tuple[int, int], mujoco.Renderer] = {}
-        for cam in self.cameras:
-            size = (cam.height, cam.width)
-            if size not in self._renderers:
-                self._renderers[size] = mujoco.Renderer(model, height=cam.height, width=cam.width)
+        sizes = dict.fromkeys((cam.height, cam.width) for cam in self.cameras)
+        self._make_renderers(*sizes)
+
+    def _make_renderers(self, *sizes: tuple[int, int]) -> None:
+        """A GL context for each image size, drawing the model as `self.drawing` says.
+
+        A context takes the meshes, the box subdivision and the multisampling from the model when it is
+        made; the model is put back as it was right after, so physics never sees the simplified meshes.
+        """
+        quality = self.model.vis.quality
+        quality.offsamples = 4 if self.drawing.antialias else 0
+        quality.numquads = self.drawing.box_quads
+        with simplified_meshes(self.model, self.drawing.mesh_cell_mm / 1000):
+            for height, width in sizes:
+                renderer = mujoco.Renderer(self.model, height=height, width=width)
+                renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = self.drawing.reflections
+                self._renderers[(height, width)] = renderer
 
     def render(self, data: mujoco.MjData) -> dict[str, np.ndarray]:
         light = self.added_light() if self.added_light is not None else None
@@ -142,7 +197,7 @@ class SceneRenderer:
         m = self.model
         key = (SHADOW_MAP_SIZE, SHADOW_MAP_SIZE)
         if key not in self._renderers:
-            self._renderers[key] = mujoco.Renderer(m, height=SHADOW_MAP_SIZE, width=SHADOW_MAP_SIZE)
+            self._make_renderers(key)
         renderer = self._renderers[key]
         view = mujoco.MjvCamera()
         view.type = mujoco.mjtCamera.mjCAMERA_FREE
@@ -222,6 +277,51 @@ def cull_outside_view(scene: mujoco.MjvScene, shape: tuple[int, int]) -> int:
     for index in np.flatnonzero(outside):
         geoms[index].type = mujoco.mjtGeom.mjGEOM_NONE
     return int(outside.sum())
+
+
+@contextmanager
+def simplified_meshes(model: mujoco.MjModel, cell: float) -> Iterator[None]:
+    """Within the block, the model's meshes simplified by vertex clustering on a grid of pitch `cell` (m).
+
+    The vertices of a mesh that fall in one grid cell become one, at their mean; a face left with fewer
+    than three distinct corners is dropped. Each kept face keeps its corners' normals and texture
+    coordinates, so shading and textures stay as they were. Only the face count of each mesh changes
+    size, so the model's arrays hold the result in place and are restored after the block. `cell` 0
+    changes nothing.
+    """
+    if cell <= 0 or model.nmesh == 0:
+        yield
+        return
+    names = ("mesh_vert", "mesh_face", "mesh_facenormal", "mesh_facetexcoord", "mesh_facenum")
+    saved = {name: getattr(model, name).copy() for name in names}
+    try:
+        for mesh in range(model.nmesh):
+            _cluster_mesh(model, mesh, cell)
+        yield
+    finally:
+        for name, values in saved.items():
+            getattr(model, name)[:] = values
+
+
+def _cluster_mesh(model: mujoco.MjModel, mesh: int, cell: float) -> None:
+    first_vert, nvert = model.mesh_vertadr[mesh], model.mesh_vertnum[mesh]
+    first_face, nface = model.mesh_faceadr[mesh], model.mesh_facenum[mesh]
+    verts = model.mesh_vert[first_vert : first_vert + nvert].astype(np.float64)
+    cells = np.floor(verts / cell).astype(np.int64)
+    _, keeper, which = np.unique(cells, axis=0, return_index=True, return_inverse=True)
+    which = which.ravel()
+    sums = np.zeros((len(keeper), 3))
+    np.add.at(sums, which, verts)
+    verts[keeper] = sums / np.bincount(which)[:, None]
+    faces = keeper[which][model.mesh_face[first_face : first_face + nface]]
+    kept = (faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])
+    count = int(kept.sum())
+    model.mesh_vert[first_vert : first_vert + nvert] = verts
+    model.mesh_face[first_face : first_face + count] = faces[kept]
+    for corners in (model.mesh_facenormal, model.mesh_facetexcoord):
+        if len(corners):
+            corners[first_face : first_face + count] = corners[first_face : first_face + nface][kept]
+    model.mesh_facenum[mesh] = count
 
 
 @contextmanager

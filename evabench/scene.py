@@ -26,7 +26,7 @@ import numpy as np
 
 from evabench import suites as libero_suites
 from evabench.errors import UserError
-from evabench.render import AddedLight, Camera, SceneRenderer
+from evabench.render import STOCK_DRAWING, AddedLight, Camera, Drawing, SceneRenderer
 from evabench.seeding import derive_seed, isolated_global_rng
 from evabench.variations import Variation, make_variation
 
@@ -150,7 +150,7 @@ class LiberoScene:
         *,
         variations: Mapping[str, Any] | Iterable[Any] = (),
         cameras: Sequence[Camera] = (),
-        antialias: bool = True,
+        drawing: Drawing = STOCK_DRAWING,
     ):
         from libero.libero.envs.env_wrapper import ControlEnv
 
@@ -187,7 +187,7 @@ class LiberoScene:
         self._hand_body = self.model.body(self.robot.robot_model.eef_name).id
         self._substeps = int(round(self.env.control_timestep / self.env.model_timestep))
         self.renderer = (
-            SceneRenderer(self.model, cameras, antialias=antialias, added_light=self.added_light) if cameras else None
+            SceneRenderer(self.model, cameras, drawing=drawing, added_light=self.added_light) if cameras else None
         )
         self.steps = 0
 

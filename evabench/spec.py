@@ -18,6 +18,7 @@ from typing import Any
 
 from evabench import suites as libero_suites
 from evabench.errors import SpecError, clip
+from evabench.render import BOX_SUBDIVISIONS, PROFILES, Drawing
 from evabench.validation import did_you_mean, field_path, load_document, non_finite_numbers, path_inside
 from evabench.variations import PARAMETERS
 
@@ -37,22 +38,67 @@ class ParamBound:
 
 @dataclass(frozen=True)
 class RenderSettings:
+    """How the spec's cameras draw: a named render profile, and any of its knobs the spec sets itself."""
+
     backend: str = "egl"
     """MUJOCO_GL backend: 'egl' (Mesa or NVIDIA) or 'osmesa'."""
     antialias: bool = True
     """Multisample anti-aliasing (MuJoCo's offsamples=4), as stock LIBERO renders; off renders faster but
     about 6% of pixels (along edges) differ from LIBERO's own image."""
+    profile: str = "stock"
+    """The render profile the knobs start from (evabench.render.PROFILES)."""
+    profile_version: int = 1
+    reflections: bool = True
+    mesh_cell_mm: float = 0.0
+    box_quads: int = BOX_SUBDIVISIONS
+
+    @classmethod
+    def resolve(cls, raw: Mapping[str, Any]) -> RenderSettings:
+        """The profile's knobs (stock unless named), then those the spec writes itself."""
+        profile = PROFILES[raw.get("profile", "stock")]
+        knobs = {**dataclasses.asdict(profile.drawing), **{k: v for k, v in raw.items() if k != "profile"}}
+        knobs["mesh_cell_mm"] = float(knobs["mesh_cell_mm"])  # 3 and 3.0 are one spec, with one hash
+        return cls(profile=profile.name, profile_version=profile.version, **knobs)
+
+    @property
+    def drawing(self) -> Drawing:
+        return Drawing(self.antialias, self.reflections, self.mesh_cell_mm, self.box_quads)
 
     @property
     def stock(self) -> bool:
         """Whether clean images are LIBERO's own (what VLAs are trained on), within a level on average."""
-        return self.antialias
+        return self.drawing == PROFILES["stock"].drawing
+
+    @property
+    def overrides(self) -> dict[str, Any]:
+        """The knobs the spec sets to other values than its profile's."""
+        base = dataclasses.asdict(PROFILES[self.profile].drawing)
+        return {k: v for k, v in dataclasses.asdict(self.drawing).items() if v != base[k]}
+
+    def to_dict(self) -> dict[str, Any]:
+        """Resolved, as the spec hash sees it. Specs from before profiles existed named only the backend and
+        anti-aliasing; with every other knob at the stock profile's they resolve as they did then, so their
+        hashes (and the results that cite them) still hold."""
+        out = dataclasses.asdict(self)
+        stock = {"profile": "stock", "profile_version": 1, **dataclasses.asdict(PROFILES["stock"].drawing)}
+        if all(out[k] == v for k, v in stock.items() if k != "antialias"):
+            out = {"backend": self.backend, "antialias": self.antialias}
+        return out
 
     def describe(self) -> str:
-        """One line for a reader: the render setting and whether it is LIBERO's stock image."""
-        if self.stock:
-            return "stock LIBERO render (4x multisampling)"
-        return "fast render: no anti-aliasing; edges differ from stock LIBERO images"
+        """One line for a reader: the profile, what the spec changed of it, and whether it is LIBERO's image."""
+        name = f"{self.profile} profile v{self.profile_version}"
+        changed = self.overrides
+        if not changed:
+            return f"{name}: {PROFILES[self.profile].about}"
+        words = {
+            "antialias": lambda on: "4x multisampling" if on else "no anti-aliasing",
+            "reflections": lambda on: "mirror reflections" if on else "no mirror reflections",
+            "mesh_cell_mm": lambda mm: f"meshes clustered at {mm:g} mm" if mm else "whole meshes",
+            "box_quads": lambda n: f"boxes of {n}x{n} quads",
+        }
+        text = f"{name} with {', '.join(words[k](v) for k, v in changed.items())}"
+        return text if self.stock else f"{text}; clean images differ from stock LIBERO's"
 
 
 @dataclass(frozen=True)
@@ -181,6 +227,7 @@ class Spec:
         """The resolved spec (defaults filled in), independent of where the file lives."""
         out = _plain(dataclasses.asdict(self))
         out.pop("source")
+        out["render"] = self.render.to_dict()
         for settings in out["variations"].values():
             if "image" in settings:
                 settings.pop("image")
@@ -238,7 +285,7 @@ class _Builder:
             version=raw["version"],
             seed=raw["seed"],
             description=raw.get("description", ""),
-            render=RenderSettings(**raw.get("render", {})),
+            render=RenderSettings.resolve(raw.get("render", {})),
             suites=suites,
             variations=variations,
             protocol=protocol,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as dt
 import os
 import platform
@@ -124,7 +125,7 @@ def provenance(
         "packages": versions,
         "mujoco_gl": os.environ.get("MUJOCO_GL"),
         "gl": gl_strings(),
-        "render": {"backend": spec.render.backend, "antialias": spec.render.antialias},
+        "render": dataclasses.asdict(spec.render),
         "machine": {"platform": platform.platform(), "cpu": _cpu(), "cpus": os.cpu_count(), "gpu": _gpu()},
         "executor": {"kind": executor, "workers": workers},
         "command": argv,

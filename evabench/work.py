@@ -103,7 +103,7 @@ class Worker:
             task,
             variations=self.spec.variations,
             cameras=self.policy.interface.cameras,
-            antialias=self.spec.render.antialias,
+            drawing=self.spec.render.drawing,
         )
         self.scenes[key] = scene
         return scene

@@ -49,9 +49,12 @@ def cameras():
 @pytest.fixture(scope="session")
 def spatial_scene(smoke_spec, cameras):
     """LIBERO-Spatial task 0 with all three variations and two small cameras."""
+    from evabench.render import Drawing
     from evabench.scene import LiberoScene
 
-    scene = LiberoScene("libero_spatial", 0, variations=smoke_spec.variations, cameras=cameras, antialias=False)
+    scene = LiberoScene(
+        "libero_spatial", 0, variations=smoke_spec.variations, cameras=cameras, drawing=Drawing(antialias=False)
+    )
     yield scene
     scene.close()
 

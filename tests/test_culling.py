@@ -13,7 +13,7 @@ import pytest
 import yaml
 
 from evabench import render
-from evabench.render import Camera
+from evabench.render import Camera, Drawing
 from evabench.scene import LiberoScene
 from evabench.spec import load_spec
 from tests.conftest import SMOKE
@@ -57,7 +57,7 @@ def counting(monkeypatch):
 def test_culling_changes_no_pixel(suite, size, antialias, variations, counting):
     cameras = [Camera("agentview", size, size), Camera("wrist", size, size)]
     states = [("clean", None), ("illumination", (0.05, -0.1, 0.15, 1.5)), ("patch", (0.05, 0.1))]
-    with LiberoScene(suite, 0, variations=variations, cameras=cameras, antialias=antialias) as scene:
+    with LiberoScene(suite, 0, variations=variations, cameras=cameras, drawing=Drawing(antialias=antialias)) as scene:
         for variation, params in states:
             scene.reset(1, None if variation == "clean" else variation, params)
             for moved in (False, True):

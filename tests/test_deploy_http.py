@@ -20,7 +20,7 @@ from evabench.policies import deploy
 from evabench.policies.deploy import DeployServerPolicy
 from evabench.policies.remote import RemoteConnectionError, RemoteServerError, RemoteTimeout, libero_state, orient
 from evabench.policy import load_policy, task_context
-from evabench.render import Camera
+from evabench.render import Camera, Drawing
 from evabench.scene import LiberoScene, Observation
 from tests.conftest import REPO, freeze, kill
 
@@ -190,7 +190,7 @@ def fresh(server):
 @pytest.fixture(scope="module")
 def scene():
     cameras = (Camera("agentview", 256, 256), Camera("wrist", 256, 256))
-    with LiberoScene("libero_spatial", 0, cameras=cameras, antialias=False) as s:
+    with LiberoScene("libero_spatial", 0, cameras=cameras, drawing=Drawing(antialias=False)) as s:
         yield s
 
 
@@ -590,7 +590,7 @@ out = {}
 for name, img in images.items():
     jpeg = tf.io.decode_image(tf.image.encode_jpeg(img), expand_animations=False, dtype=tf.uint8)
     out[name + "/jpeg"] = jpeg.numpy()
-    resized = tf.image.resize(jpeg, (224, 224), method="lanczos3", antialias=True)
+    resized = tf.image.resize(jpeg, (224, 224), method="lanczos3", drawing=Drawing(antialias=True))
     resized = tf.cast(tf.clip_by_value(tf.round(resized), 0, 255), tf.uint8)
     out[name + "/resized"] = resized.numpy()
     image = tf.image.convert_image_dtype(resized, tf.float32)[None]

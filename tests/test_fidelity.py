@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from evabench.render import Camera
+from evabench.render import Camera, Drawing
 from evabench.scene import LiberoScene
 from evabench.spec import RenderSettings
 
@@ -54,7 +54,9 @@ def pair(request, smoke_spec):
     suite, init = request.param, 1
     cameras = [Camera(name, SIZE, SIZE) for name in CAMERAS]
     antialias = RenderSettings().antialias
-    with LiberoScene(suite, 0, variations=smoke_spec.variations, cameras=cameras, antialias=antialias) as scene:
+    with LiberoScene(
+        suite, 0, variations=smoke_spec.variations, cameras=cameras, drawing=Drawing(antialias=antialias)
+    ) as scene:
         scene.reset(init)
         ours = scene.observe().images
         theirs = stock_frames(scene, init)

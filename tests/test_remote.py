@@ -25,7 +25,7 @@ from evabench.policies.remote import (
     resize_with_pad,
 )
 from evabench.policy import TaskContext, load_policy, task_context
-from evabench.render import Camera
+from evabench.render import Camera, Drawing
 from evabench.scene import LiberoScene, Observation
 from evabench.serve import PolicyServer, as_image, proprio_from_state, register
 from evabench.submission import load_submission
@@ -89,7 +89,7 @@ class Server:
 
 @pytest.fixture(scope="module")
 def scene():
-    with LiberoScene("libero_spatial", 0, cameras=CAMERAS, antialias=False) as s:
+    with LiberoScene("libero_spatial", 0, cameras=CAMERAS, drawing=Drawing(antialias=False)) as s:
         yield s
 
 

@@ -14,13 +14,13 @@ from tests.conftest import REPO
 
 FRAME_HASHES = r"""
 import hashlib, json, os
-from evabench.render import Camera
+from evabench.render import STOCK_DRAWING, Camera
 from evabench.scene import LiberoScene
 from evabench.spec import load_spec
 spec = load_spec("benchmark_specs/smoke.yaml")
 cameras = (Camera("agentview", 128, 128), Camera("wrist", 128, 128))
 out = {}
-with LiberoScene("libero_object", 0, variations=spec.variations, cameras=cameras, antialias=True) as scene:
+with LiberoScene("libero_object", 0, variations=spec.variations, cameras=cameras, drawing=STOCK_DRAWING) as scene:
     for variation, params in ((None, None), ("illumination", (0.05, -0.1, 0.15, 1.5)), ("patch", (0.0, 0.1))):
         scene.reset(2, variation, params)
         for name, image in scene.observe().images.items():

@@ -6,7 +6,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from evabench.render import project
+from evabench.render import Drawing, project
 from evabench.scene import LiberoScene
 from evabench.variations.patch import HALF_THICKNESS, LIFT
 from evabench.variations.rotation import euler_zyx_quat, lowest_point
@@ -225,11 +225,15 @@ def run_episode(scene, init, variation, params):
 
 @pytest.mark.slow
 def test_episodes_are_identical_fresh_reused_and_on_another_instance(smoke_spec, cameras):
-    with LiberoScene("libero_spatial", 0, variations=smoke_spec.variations, cameras=cameras, antialias=False) as a:
+    with LiberoScene(
+        "libero_spatial", 0, variations=smoke_spec.variations, cameras=cameras, drawing=Drawing(antialias=False)
+    ) as a:
         fresh = [run_episode(a, *e) for e in EPISODES]
         # the same episodes again on the reused scene, in reverse order
         reused = [run_episode(a, *e) for e in reversed(EPISODES)][::-1]
-    with LiberoScene("libero_spatial", 0, variations=smoke_spec.variations, cameras=cameras, antialias=False) as b:
+    with LiberoScene(
+        "libero_spatial", 0, variations=smoke_spec.variations, cameras=cameras, drawing=Drawing(antialias=False)
+    ) as b:
         other = [run_episode(b, *e) for e in EPISODES]
     assert fresh == reused == other
     # and the episodes really differ from each other
@@ -239,7 +243,7 @@ def test_episodes_are_identical_fresh_reused_and_on_another_instance(smoke_spec,
 @pytest.mark.slow
 def test_every_reset_gives_what_robosuites_own_robot_reset_gives(smoke_spec, cameras):
     """evabench builds robosuite's controller once per scene and restores it; robosuite builds one per reset."""
-    build = {"variations": smoke_spec.variations, "cameras": cameras, "antialias": False}
+    build = {"variations": smoke_spec.variations, "cameras": cameras, "drawing": Drawing(antialias=False)}
     with LiberoScene("libero_spatial", 0, **build) as ours, LiberoScene("libero_spatial", 0, **build) as stock:
         for episode in [*EPISODES, *EPISODES[::-1]]:
             stock._fresh_robot = None  # robosuite's Robot.reset, with a new controller, every time
@@ -270,7 +274,7 @@ def test_closing_another_renderer_leaves_the_scenes_images_as_they_were(spatial_
     scene = spatial_scene
     scene.reset(4)
     before = scene.observe().images
-    other = SceneRenderer(scene.model, [Camera("agentview", 128, 128)], antialias=False)
+    other = SceneRenderer(scene.model, [Camera("agentview", 128, 128)], drawing=Drawing(antialias=False))
     other.render(scene.data)
     scene.observe()  # the scene's GL context is the current one when the other closes
     other.close()

@@ -30,7 +30,7 @@ from evabench.episode import PolicyTimeout, call_with_timeout, run_episode, run_
 from evabench.policies.remote import RemoteConnectionError, RemoteTimeout
 from evabench.policies.vlaeval import VlaEvalPolicy, binarize, pack, unpack
 from evabench.policy import task_context
-from evabench.render import Camera
+from evabench.render import Camera, Drawing
 from evabench.run import run_benchmark
 from evabench.scene import LiberoScene
 from tests.conftest import REPO, freeze, kill
@@ -219,7 +219,7 @@ def tmp_module(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def scene():
-    with LiberoScene("libero_spatial", 0, cameras=CAMERAS, antialias=False) as s:
+    with LiberoScene("libero_spatial", 0, cameras=CAMERAS, drawing=Drawing(antialias=False)) as s:
         yield s
 
 
@@ -526,7 +526,7 @@ def test_a_server_asking_for_what_evabench_cannot_do_is_refused(tmp_module):
 
 @pytest.fixture(scope="module")
 def more_scenes():
-    scenes = [LiberoScene("libero_spatial", 0, cameras=CAMERAS, antialias=False) for _ in range(2)]
+    scenes = [LiberoScene("libero_spatial", 0, cameras=CAMERAS, drawing=Drawing(antialias=False)) for _ in range(2)]
     yield scenes
     for s in scenes:
         s.close()
@@ -622,7 +622,7 @@ def test_each_record_names_the_instruction_the_server_received(tmp_module, tmp_p
                 "name": "two-tasks",
                 "version": 1,
                 "seed": 3,
-                "render": {"backend": "egl", "antialias": False},
+                "render": {"backend": "egl", "drawing": Drawing(antialias=False)},
                 "suites": {"libero_goal": {"tasks": [0, 3], "init_states": {"first": 1}, "max_steps": 2}},
                 "variations": {},
                 "protocol": {
@@ -782,7 +782,7 @@ def stock_scene():
     from evabench.spec import RenderSettings
 
     cameras = (Camera("agentview", STOCK_SIZE, STOCK_SIZE), Camera("wrist", STOCK_SIZE, STOCK_SIZE))
-    with LiberoScene("libero_spatial", 0, cameras=cameras, antialias=RenderSettings().antialias) as s:
+    with LiberoScene("libero_spatial", 0, cameras=cameras, drawing=RenderSettings().drawing) as s:
         yield s
 
 

@@ -11,7 +11,7 @@ from evabench.leaderboard.build import spec_heading
 from evabench.spec import load_spec
 from tests.leaderboard.conftest import MINI, TINY, board, board_id
 
-BADGE = "fast render: not comparable with stock-render results"
+BADGE = "non-stock render: not comparable with stock-render results"
 POLICY_PAGES = ("policies/tiny/good.html", "policies/tiny/hostile.html", "policies/mini-smoke/good.html")
 
 
@@ -59,7 +59,7 @@ def test_the_about_page_flags_each_fast_spec(site):
     for spec in (TINY, MINI):
         entry = about[about.index(f'<article class="spec" id="{board_id(spec)}">') :]
         entry = entry[: entry.index("</article>")]
-        assert "anti-aliasing off: " + str(escape(load_spec(spec).render.describe())) in entry and BADGE in entry
+        assert "backend egl: " + str(escape(load_spec(spec).render.describe())) in entry and BADGE in entry
 
 
 def test_a_stock_render_is_named_and_not_flagged(stock_spec):
@@ -79,3 +79,17 @@ def test_every_policy_page_names_the_opengl_renderer_its_run_drew_with(site, res
         gl = json.loads((results_dir / spec / policy / "summary.json").read_text())["provenance"]["gl"]
         row = (out / page).read_text().split('<th scope="row">OpenGL</th>', 1)[1].split("</tr>", 1)[0]
         assert str(escape(gl["renderer"])) in row and str(escape(gl["version"])) in row, page
+
+
+def test_every_policy_page_names_the_render_profile_its_run_drew_with(site, results_dir):
+    import json
+
+    out, _ = site
+    for page in POLICY_PAGES:
+        spec, policy = page.removeprefix("policies/").removesuffix(".html").split("/")
+        render = json.loads((results_dir / spec / policy / "summary.json").read_text())["provenance"]["render"]
+        assert render["profile"] == load_spec(MINI if spec == "mini-smoke" else TINY).render.profile
+        row = (out / page).read_text().split('<th scope="row">Rendering</th>', 1)[1].split("</tr>", 1)[0]
+        quads = render["box_quads"]
+        assert f"{render['profile']} profile v{render['profile_version']}: anti-aliasing off" in row, page
+        assert f"mirror reflections on, whole meshes, boxes of {quads}x{quads} quads" in row, page

@@ -252,7 +252,7 @@ def test_a_fast_render_is_flagged_visibly_on_every_table_and_policy_page(visit, 
     for name in ("tiny", "mini"):
         section = page.query_selector(f"section.board:has({tables[name]})")
         badge = section.query_selector(".render-setting .badge.fast-render")
-        assert badge.is_visible() and badge.inner_text() == "fast render: not comparable with stock-render results"
+        assert badge.is_visible() and badge.inner_text() == "non-stock render: not comparable with stock-render results"
     assert page.query_selector("#reported .badge.fast-render") is None
     for name in PAGES[2:]:
         badge = visit(name).page.query_selector(".render-setting .badge.fast-render")

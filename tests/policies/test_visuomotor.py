@@ -14,7 +14,7 @@ from evabench import demos  # noqa: E402
 from evabench.errors import UserError  # noqa: E402
 from evabench.policies.visuomotor import VisuomotorPolicy, downsample  # noqa: E402
 from evabench.policies.visuomotor import train as training  # noqa: E402
-from evabench.render import Camera  # noqa: E402
+from evabench.render import Camera, Drawing  # noqa: E402
 
 CONFIG = training.TrainConfig(epochs=3, batch_size=16, image_size=16, threads=1, seed=3, channels=8, hidden=32)
 
@@ -106,7 +106,7 @@ def test_policy_acts_from_pixels_and_the_instruction(trained):
     weights, _ = trained
     policy = VisuomotorPolicy(weights)
     assert not policy.interface.privileged
-    scene = LiberoScene("libero_object", 2, cameras=policy.interface.cameras, antialias=False)
+    scene = LiberoScene("libero_object", 2, cameras=policy.interface.cameras, drawing=Drawing(antialias=False))
     try:
         scene.reset(0)
         observation = scene.observe()
@@ -166,7 +166,7 @@ def test_the_committed_policy_solves_an_unseen_clean_episode():
     submission = load_submission(REPO / "submissions" / "visuomotor")
     assert not submission.privileged and {c.name for c in submission.cameras} == {"agentview", "wrist"}
     policy = submission.load_policy().policy
-    scene = LiberoScene("libero_object", 4, cameras=policy.interface.cameras, antialias=False)
+    scene = LiberoScene("libero_object", 4, cameras=policy.interface.cameras, drawing=Drawing(antialias=False))
     try:
         result = run_episode(scene, policy, task_context("libero_object", 4, 0), 0, max_steps=280, wait_steps=10)
     finally:
