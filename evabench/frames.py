@@ -20,6 +20,7 @@ from evabench import records as rec
 from evabench.episode import run_episode
 from evabench.policy import task_context
 from evabench.render import Camera, SceneRenderer
+from evabench.work import job_from
 
 FRAME_CAMERA = Camera("agentview", 128, 128)
 FRAMES_PER_STRIP = 8
@@ -27,8 +28,6 @@ FRAMES_PER_STRIP = 8
 
 def film(worker, record: dict[str, Any], spec) -> tuple[np.ndarray, bool]:
     """A strip of frames of one recorded episode, and whether the re-run reproduced it."""
-    from evabench.verify import job_from
-
     job = job_from(record, spec)
     scene = worker.scene(job.suite, job.task)
     camera = SceneRenderer(scene.model, [FRAME_CAMERA], antialias=spec.render.antialias, added_light=scene.added_light)

@@ -205,29 +205,12 @@ def sample(records: list[dict[str, Any]], n: int, seed: int) -> list[dict[str, A
     return chosen
 
 
-def job_from(record: dict[str, Any], spec):
-    from evabench.variations import make_variation
-    from evabench.work import EpisodeJob
-
-    params = None
-    if record["params"] is not None:
-        names = make_variation(spec.variations[record["variation"]]).space.names
-        params = tuple(record["params"][n] for n in names)
-    z = tuple(record["params_normalized"]) if record["params_normalized"] is not None else None
-    return EpisodeJob(
-        key=record["key"], suite=record["suite"], task=record["task"], init=record["init"],
-        variation=record["variation"], phase=record["phase"], index=record["index"], seed=record["seed"],
-        max_steps=record["max_steps"], wait_steps=record["wait_steps"], generation=record["generation"],
-        candidate=record["candidate"], z=z, params=params,
-    )  # fmt: skip
-
-
 def verify_run(
     run: Path, n: int, seed: int = 0, spec_path: Path | None = None, submission_path: Path | None = None
 ) -> VerifyReport:
     from evabench.spec import load_spec
     from evabench.submission import load_submission
-    from evabench.work import Worker, WorkerConfig
+    from evabench.work import Worker, WorkerConfig, job_from
 
     summary, manifest, records, problems = load_run(run)
     _check_manifest(run, manifest)

@@ -2,7 +2,8 @@
 
 A worker holds the policy (loaded once) and one LIBERO scene per task, and
 turns an `EpisodeJob` into an `Outcome`. Executors (in-process, worker
-processes) only move jobs and outcomes around.
+processes, Ray) only move jobs and their results around: any `Job`, an episode
+or another task's work that a worker's scenes do (frames.FilmJob).
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ import traceback
 from collections import OrderedDict
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -45,6 +46,30 @@ class EpisodeJob:
     params: tuple[float, ...] | None = None
     """The same in physical units."""
 
+    def run_on(self, worker: Worker) -> Outcome:
+        return worker.run(self)
+
+    def failed(self, message: str, wall_seconds: float = 0.0) -> Outcome:
+        """The outcome of this episode when it could not run: an error, no steps."""
+        return Outcome(False, 0, message, np.zeros((0, 7)), np.zeros((0, 3)), wall_seconds=wall_seconds)
+
+
+def job_from(record: dict[str, Any], spec) -> EpisodeJob:
+    """The job that runs a recorded episode again."""
+    from evabench.variations import make_variation
+
+    params = None
+    if record["params"] is not None:
+        names = make_variation(spec.variations[record["variation"]]).space.names
+        params = tuple(record["params"][n] for n in names)
+    z = tuple(record["params_normalized"]) if record["params_normalized"] is not None else None
+    return EpisodeJob(
+        key=record["key"], suite=record["suite"], task=record["task"], init=record["init"],
+        variation=record["variation"], phase=record["phase"], index=record["index"], seed=record["seed"],
+        max_steps=record["max_steps"], wait_steps=record["wait_steps"], generation=record["generation"],
+        candidate=record["candidate"], z=z, params=params,
+    )  # fmt: skip
+
 
 @dataclass
 class Outcome:
@@ -56,6 +81,29 @@ class Outcome:
     applied: dict[str, Any] = field(default_factory=dict)
     wall_seconds: float = 0.0
     act_seconds: float = 0.0
+
+
+class Job(Protocol):
+    """What executors run: work in one task's scene, with a unique key, that a worker turns into a result."""
+
+    @property
+    def key(self) -> str: ...
+    @property
+    def suite(self) -> str: ...
+    @property
+    def task(self) -> int: ...
+    def run_on(self, worker: Worker) -> Any: ...
+    def failed(self, message: str) -> Any:
+        """The result to record when no worker could run it (each that tried died)."""
+
+
+@dataclass(frozen=True)
+class WorkerState:
+    """What a worker holds after a job, for the executor routing the next: the tasks whose scenes it keeps
+    (least recently used first) and how many scenes it has built."""
+
+    tasks: tuple[tuple[str, int], ...] = ()
+    builds: int = 0
 
 
 def share_the_cpus(workers: int) -> None:
@@ -74,6 +122,8 @@ def share_the_cpus(workers: int) -> None:
 class WorkerConfig:
     spec_path: Path
     submission_path: Path
+    scene_cache: int = SCENE_CACHE
+    """Scenes a worker keeps."""
 
 
 class Worker:
@@ -85,7 +135,9 @@ class Worker:
         self.submission = load_submission(config.submission_path)
         self.policy = self.submission.load_policy().policy
         self.scenes: OrderedDict[tuple[str, int, int], Any] = OrderedDict()
-        self.cache_size = SCENE_CACHE
+        self.cache_size = config.scene_cache
+        self.builds = 0
+        """Scenes built so far (each costs seconds and the scene's memory)."""
 
     def scene(self, suite: str, task: int, copy: int = 0):
         """The worker's scene of a task (copy > 0: further instances, for batched episodes)."""
@@ -106,7 +158,11 @@ class Worker:
             antialias=self.spec.render.antialias,
         )
         self.scenes[key] = scene
+        self.builds += 1
         return scene
+
+    def state(self) -> WorkerState:
+        return WorkerState(tuple(dict.fromkeys((suite, task) for suite, task, _ in self.scenes)), self.builds)
 
     def run_batch(self, jobs: list[EpisodeJob]) -> list[Outcome]:
         """Episodes of one task in lockstep, with one act_batch call per step (each its own slot)."""
@@ -139,9 +195,7 @@ class Worker:
                 wait_steps=job.wait_steps,
             )
         except Exception as exc:  # a scene fault: recorded, the run goes on
-            last = traceback.format_exception_only(type(exc), exc)[-1].strip()
-            return Outcome(False, 0, f"episode failed: {last}", np.zeros((0, 7)), np.zeros((0, 3)),
-                           wall_seconds=time.perf_counter() - began)  # fmt: skip
+            return job.failed(f"episode failed: {last_line(exc)}", time.perf_counter() - began)
         return Outcome(
             success=result.success,
             steps=result.steps,
@@ -157,3 +211,8 @@ class Worker:
         for scene in self.scenes.values():
             scene.close()
         self.scenes.clear()
+
+
+def last_line(exc: BaseException) -> str:
+    """An exception as the last line of its traceback ('ValueError: ...')."""
+    return traceback.format_exception_only(type(exc), exc)[-1].strip()
