@@ -533,6 +533,8 @@ def run_benchmark(
         if display:
             display.finish()
     rec.write_sorted(episodes_path, records)
+    if progress:
+        print(f"scenes built per worker: {', '.join(str(n) for n in pool.builds())}")
     summary = summarize(
         records, spec, submission, campaign.logs, provenance(spec, argv or [], started, executor, workers, code)
     )

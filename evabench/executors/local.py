@@ -1,8 +1,9 @@
-"""Local executors: inline (one worker, this process) and a pool of spawned worker processes.
+"""Local executors: inline (one worker, this process) and spawned worker processes.
 
-A worker process that dies (killed, out of memory, a crash in native code) is
-replaced and each of its unfinished episodes is run once more; an episode that
-kills its worker twice is recorded as an error.
+Each worker is handed its jobs one at a time, by task (executors/routing.py),
+so its scenes are rarely rebuilt. A worker process that dies (killed, out of
+memory, a crash in native code) is replaced and its unfinished job is run once
+more; a job that kills its worker twice is recorded as an error.
 """
 
 from __future__ import annotations
@@ -11,10 +12,10 @@ import multiprocessing
 from collections import deque
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
+from typing import Any
 
-import numpy as np
-
-from evabench.work import EpisodeJob, Outcome, Worker, WorkerConfig, share_the_cpus
+from evabench.executors.routing import Seat, TaskQueue, hand_out
+from evabench.work import EpisodeJob, Job, Worker, WorkerConfig, WorkerState, share_the_cpus
 
 MAX_ATTEMPTS = 2
 
@@ -22,17 +23,21 @@ MAX_ATTEMPTS = 2
 class InlineExecutor:
     def __init__(self, config: WorkerConfig):
         self.worker = Worker(config)
-        self.queue: deque[EpisodeJob] = deque()
+        self.queue = TaskQueue()
 
-    def submit(self, job: EpisodeJob) -> None:
-        self.queue.append(job)
+    def submit(self, job: Job) -> None:
+        self.queue.put(job)
 
     def pending(self) -> int:
         return len(self.queue)
 
-    def next_completed(self) -> tuple[EpisodeJob, Outcome]:
-        job = self.queue.popleft()
-        return job, self.worker.run(job)
+    def next_completed(self) -> tuple[Job, Any]:
+        job = self.queue.take(self.worker.state().tasks)
+        return job, job.run_on(self.worker)
+
+    def builds(self) -> list[int]:
+        """Scenes each worker has built."""
+        return [self.worker.builds]
 
     def close(self) -> None:
         self.worker.close()
@@ -57,19 +62,17 @@ class BatchedExecutor(InlineExecutor):
             self.worker.close()
             raise UserError(f"the batched executor refuses '{name}': {OLD_ACT_BATCH}")
         self.max_batch = max_batch
-        self.done: deque[tuple[EpisodeJob, Outcome]] = deque()
+        self.done: deque[tuple[Job, Any]] = deque()
 
     def pending(self) -> int:
         return len(self.queue) + len(self.done)
 
-    def next_completed(self) -> tuple[EpisodeJob, Outcome]:
+    def next_completed(self) -> tuple[Job, Any]:
         if not self.done:
-            first = self.queue.popleft()
-            batch = [first]
-            while self.queue and len(batch) < self.max_batch and (self.queue[0].suite, self.queue[0].task) == (
-                first.suite, first.task
-            ):  # fmt: skip
-                batch.append(self.queue.popleft())
+            first = self.queue.take(self.worker.state().tasks)
+            if not isinstance(first, EpisodeJob):  # filming: one at a time
+                return first, first.run_on(self.worker)
+            batch = [first, *self.queue.take_more(first, self.max_batch - 1, EpisodeJob)]
             self.done.extend(zip(batch, self.worker.run_batch(batch), strict=True))
         return self.done.popleft()
 
@@ -100,61 +103,71 @@ def _exit_with_parent() -> None:
     threading.Thread(target=watch, daemon=True).start()
 
 
-def _run(job: EpisodeJob) -> Outcome:
-    return _WORKER.run(job)
+def _run(job: Job) -> tuple[Any, WorkerState]:
+    return job.run_on(_WORKER), _WORKER.state()
+
+
+class _Lane(Seat):
+    """One worker process: a pool of one, so that each job goes to the worker chosen for it."""
+
+    def __init__(self, config: WorkerConfig, workers: int, builds_before: int = 0):
+        super().__init__(builds_before)
+        self.pool = ProcessPoolExecutor(
+            max_workers=1,
+            mp_context=multiprocessing.get_context("spawn"),
+            initializer=_init_worker,
+            initargs=(config, workers),
+        )
+        self.future: Future | None = None
 
 
 class ProcessExecutor:
     def __init__(self, config: WorkerConfig, workers: int):
         self.config, self.workers = config, workers
-        self.futures: dict[Future, EpisodeJob] = {}
+        self.lanes = [_Lane(config, workers) for _ in range(workers)]
+        self.queue = TaskQueue()
         self.attempts: dict[str, int] = {}
-        self.done: deque[tuple[EpisodeJob, Outcome]] = deque()
+        self.done: deque[tuple[Job, Any]] = deque()
         self.replaced = 0
-        self._start()
 
-    def _start(self) -> None:
-        self.pool = ProcessPoolExecutor(
-            max_workers=self.workers,
-            mp_context=multiprocessing.get_context("spawn"),
-            initializer=_init_worker,
-            initargs=(self.config, self.workers),
-        )
-
-    def submit(self, job: EpisodeJob) -> None:
-        self.attempts[job.key] = self.attempts.get(job.key, 0) + 1
-        self.futures[self.pool.submit(_run, job)] = job
+    def submit(self, job: Job) -> None:
+        self.queue.put(job)
 
     def pending(self) -> int:
-        return len(self.futures) + len(self.done)
+        return len(self.queue) + sum(lane.job is not None for lane in self.lanes) + len(self.done)
 
-    def next_completed(self) -> tuple[EpisodeJob, Outcome]:
+    def next_completed(self) -> tuple[Job, Any]:
         while not self.done:
-            finished, _ = wait(list(self.futures), return_when=FIRST_COMPLETED)
-            broken = []
+            for lane, job in hand_out(self.lanes, self.queue):
+                self.attempts[job.key] = self.attempts.get(job.key, 0) + 1
+                lane.future = lane.pool.submit(_run, job)
+            running = {lane.future: lane for lane in self.lanes if lane.future is not None}
+            finished, _ = wait(list(running), return_when=FIRST_COMPLETED)
             for future in finished:
-                job = self.futures.pop(future)
+                lane = running[future]
+                job, lane.job, lane.future = lane.job, None, None
                 try:
-                    self.done.append((job, future.result()))
+                    result, lane.state = future.result()
                 except BrokenProcessPool:
-                    broken.append(job)
-            if broken:
-                self._recover(broken)
+                    self._replace(lane, job)
+                else:
+                    self.done.append((job, result))
         return self.done.popleft()
 
-    def _recover(self, broken: list[EpisodeJob]) -> None:
-        """A worker died: every unfinished episode of the pool goes to a fresh pool."""
-        unfinished = broken + list(self.futures.values())
-        self.futures.clear()
-        self.pool.shutdown(wait=False, cancel_futures=True)
+    def _replace(self, lane: _Lane, job: Job) -> None:
+        """A worker died: a fresh one takes its place, and its job runs once more (or is an error)."""
+        lane.pool.shutdown(wait=False, cancel_futures=True)
+        self.lanes[self.lanes.index(lane)] = _Lane(self.config, self.workers, lane.builds)
         self.replaced += 1
-        self._start()
-        for job in unfinished:
-            if self.attempts[job.key] >= MAX_ATTEMPTS:
-                message = f"episode failed: its worker process died {MAX_ATTEMPTS} times"
-                self.done.append((job, Outcome(False, 0, message, np.zeros((0, 7)), np.zeros((0, 3)))))
-            else:
-                self.submit(job)
+        if self.attempts[job.key] >= MAX_ATTEMPTS:
+            self.done.append((job, job.failed(f"episode failed: its worker process died {MAX_ATTEMPTS} times")))
+        else:
+            self.queue.put_first(job)
+
+    def builds(self) -> list[int]:
+        """Scenes each worker has built (with those of the processes it replaced)."""
+        return [lane.builds for lane in self.lanes]
 
     def close(self) -> None:
-        self.pool.shutdown(wait=True, cancel_futures=True)
+        for lane in self.lanes:
+            lane.pool.shutdown(wait=True, cancel_futures=True)

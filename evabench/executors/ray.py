@@ -1,19 +1,21 @@
 """Episodes on a Ray cluster: one actor per worker, each holding the policy and its scenes.
 
 `pip install '.[ray]'`. Without --ray-address a local cluster is started for
-the run and stopped after it. An actor that dies is replaced and its episode
-run once more; an episode that kills two actors is recorded as an error.
+the run and stopped after it. Each actor is handed its jobs one at a time, by
+task (executors/routing.py), so its scenes are rarely rebuilt. An actor that
+dies is replaced and its job run once more; a job that kills two actors is
+recorded as an error.
 """
 
 from __future__ import annotations
 
 from collections import deque
-
-import numpy as np
+from typing import Any
 
 from evabench.errors import UserError
 from evabench.executors.local import MAX_ATTEMPTS
-from evabench.work import EpisodeJob, Outcome, Worker, WorkerConfig, share_the_cpus
+from evabench.executors.routing import Seat, TaskQueue, hand_out
+from evabench.work import Job, Worker, WorkerConfig, WorkerState, share_the_cpus
 
 
 class _ActorWorker:
@@ -21,8 +23,15 @@ class _ActorWorker:
         share_the_cpus(workers_here)
         self.worker = Worker(config)
 
-    def run(self, job: EpisodeJob) -> Outcome:
-        return self.worker.run(job)
+    def run(self, job: Job) -> tuple[Any, WorkerState]:
+        return job.run_on(self.worker), self.worker.state()
+
+
+class _Slot(Seat):
+    def __init__(self, actor, builds_before: int = 0):
+        super().__init__(builds_before)
+        self.actor = actor
+        self.ref = None
 
 
 class RayExecutor:
@@ -39,47 +48,48 @@ class RayExecutor:
         self.config = config
         self.actor_class = ray.remote(num_cpus=1, max_restarts=0)(_ActorWorker)
         self.workers_here = workers if self.owns_cluster else 1  # on a cluster of its own, all on this machine
-        self.idle = deque(self.actor_class.remote(config, self.workers_here) for _ in range(workers))
-        self.queue: deque[EpisodeJob] = deque()
-        self.running: dict = {}
+        self.slots = [_Slot(self.actor_class.remote(config, self.workers_here)) for _ in range(workers)]
+        self.queue = TaskQueue()
         self.attempts: dict[str, int] = {}
-        self.done: deque[tuple[EpisodeJob, Outcome]] = deque()
+        self.done: deque[tuple[Job, Any]] = deque()
         self.replaced = 0
 
-    def submit(self, job: EpisodeJob) -> None:
-        self.queue.append(job)
-        self._dispatch()
-
-    def _dispatch(self) -> None:
-        while self.idle and self.queue:
-            actor, job = self.idle.popleft(), self.queue.popleft()
-            self.attempts[job.key] = self.attempts.get(job.key, 0) + 1
-            self.running[actor.run.remote(job)] = (job, actor)
+    def submit(self, job: Job) -> None:
+        self.queue.put(job)
 
     def pending(self) -> int:
-        return len(self.queue) + len(self.running) + len(self.done)
+        return len(self.queue) + sum(slot.job is not None for slot in self.slots) + len(self.done)
 
-    def next_completed(self) -> tuple[EpisodeJob, Outcome]:
+    def next_completed(self) -> tuple[Job, Any]:
         ray = self.ray
         while not self.done:
-            (ref,), _ = ray.wait(list(self.running), num_returns=1)
-            job, actor = self.running.pop(ref)
+            for slot, job in hand_out(self.slots, self.queue):
+                self.attempts[job.key] = self.attempts.get(job.key, 0) + 1
+                slot.ref = slot.actor.run.remote(job)
+            running = {slot.ref: slot for slot in self.slots if slot.job is not None}
+            (ref,), _ = ray.wait(list(running), num_returns=1)
+            slot = running[ref]
+            job, slot.job, slot.ref = slot.job, None, None
             try:
-                self.done.append((job, ray.get(ref)))
-                self.idle.append(actor)
+                result, slot.state = ray.get(ref)
             except (ray.exceptions.RayActorError, ray.exceptions.WorkerCrashedError):
                 self.replaced += 1
-                self.idle.append(self.actor_class.remote(self.config, self.workers_here))
+                fresh = _Slot(self.actor_class.remote(self.config, self.workers_here), slot.builds)
+                self.slots[self.slots.index(slot)] = fresh
                 if self.attempts[job.key] >= MAX_ATTEMPTS:
-                    message = f"episode failed: its Ray worker died {MAX_ATTEMPTS} times"
-                    self.done.append((job, Outcome(False, 0, message, np.zeros((0, 7)), np.zeros((0, 3)))))
+                    self.done.append((job, job.failed(f"episode failed: its Ray worker died {MAX_ATTEMPTS} times")))
                 else:
-                    self.queue.appendleft(job)
-            self._dispatch()
+                    self.queue.put_first(job)
+            else:
+                self.done.append((job, result))
         return self.done.popleft()
 
+    def builds(self) -> list[int]:
+        """Scenes each actor has built (with those of the actors it replaced)."""
+        return [slot.builds for slot in self.slots]
+
     def close(self) -> None:
-        for actor in list(self.idle) + [a for _, a in self.running.values()]:
-            self.ray.kill(actor)
+        for slot in self.slots:
+            self.ray.kill(slot.actor)
         if self.owns_cluster:
             self.ray.shutdown()
