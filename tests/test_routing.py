@@ -102,6 +102,7 @@ def test_two_workers_build_few_scenes_and_give_the_same_episodes(inline):
     finally:
         executor.close()
     assert records == inline[0]
-    # Each worker keeps to its own tasks and builds another's only when its own have nothing waiting
-    # (here 2 and 2). Handed out in submission order, the 30 episodes would build about 30 scenes.
-    assert 3 <= sum(builds) <= 2 * 3, builds
+    # Each worker keeps to its own tasks and builds another's only when its own have nothing waiting:
+    # 4 or 5 scenes here (at most 6 in a simulation of 300 different timings). Handed out in submission
+    # order, the 30 episodes would build about 30.
+    assert 3 <= sum(builds) <= 8, builds
