@@ -2,14 +2,18 @@
 
 After a run, the worst episode of every (task, variation) search (the first
 of the summary's worst configurations) and the clean episode from the same init
-state are run again with an agentview camera, and a strip of frames of each is
-saved under `frames/`. The re-run must reproduce its record (same action hash);
-when it does not (a stochastic policy), the strip says so in the summary.
+state are run again with an agentview camera, by the run's own workers, and a
+strip of frames of each is saved under `frames/`. The re-run must reproduce its
+record (same action hash); when it does not (a stochastic policy), the strip
+says so in the summary. A strip that cannot be filmed leaves its search out of
+the summary's frames, with a line saying why; the others are filmed.
 """
 
 from __future__ import annotations
 
+import io
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -20,10 +24,52 @@ from evabench import records as rec
 from evabench.episode import run_episode
 from evabench.policy import task_context
 from evabench.render import Camera, SceneRenderer
-from evabench.work import job_from
+from evabench.work import job_from, last_line
 
 FRAME_CAMERA = Camera("agentview", 128, 128)
 FRAMES_PER_STRIP = 8
+
+
+@dataclass
+class Film:
+    """A filmed strip (PNG bytes) and whether the re-run reproduced its record; or why it failed."""
+
+    png: bytes | None
+    reproduced: bool
+    error: str | None = None
+
+
+@dataclass(frozen=True)
+class FilmJob:
+    """One recorded episode to film, on whichever worker the executor picks (see work.Job)."""
+
+    record: dict[str, Any]
+    name: str
+    """The strip's file name (a clean episode may be filmed for two searches)."""
+
+    @property
+    def key(self) -> str:
+        return "film/" + self.name
+
+    @property
+    def suite(self) -> str:
+        return self.record["suite"]
+
+    @property
+    def task(self) -> int:
+        return self.record["task"]
+
+    def run_on(self, worker) -> Film:
+        try:
+            strip, reproduced = film(worker, self.record, worker.spec)
+        except Exception as exc:  # a scene fault: this strip is not filmed, the others are
+            return self.failed(f"filming failed: {last_line(exc)}")
+        png = io.BytesIO()
+        Image.fromarray(strip).save(png, format="PNG", optimize=True)
+        return Film(png.getvalue(), reproduced)
+
+    def failed(self, message: str) -> Film:
+        return Film(None, False, message)
 
 
 def film(worker, record: dict[str, Any], spec) -> tuple[np.ndarray, bool]:
@@ -54,11 +100,11 @@ def film_worst(
     out: Path,
     records: list[dict[str, Any]],
     summary: dict[str, Any],
-    spec,
-    worker,
+    executor,
     progress: Callable[[int, int], None] | None = None,
-) -> list[dict]:
-    """Film each search's worst episode (the summary's first 'worst') and its clean pair; returns the index.
+) -> tuple[list[dict], list[str]]:
+    """Film each search's worst episode (the summary's first 'worst') and its clean pair on `executor`'s
+    workers; returns the index, in the order of the summary's searches, and a line for each strip that failed.
 
     `progress(filmed, total)` is called before the first episode and after each.
     """
@@ -66,22 +112,27 @@ def film_worst(
     clean = {(r["suite"], r["task"], r["init"]): r for r in records if r["phase"] == "clean"}
     folder = out / "frames"
     folder.mkdir(exist_ok=True)
-    index = []
-    searches = [search for search in summary["searches"] if search["worst"]]
-    total, filmed = 2 * len(searches), 0
-    if progress:
-        progress(filmed, total)
-    for search in searches:
+    entries, wanted = [], {}
+    for search in (search for search in summary["searches"] if search["worst"]):
         worst = by_key[search["worst"][0]["key"]]
         suite, task, variation = search["suite"], search["task"], search["variation"]
         entry: dict[str, Any] = {"suite": suite, "task": task, "variation": variation}
+        entries.append(entry)
         for role, record in (("worst", worst), ("clean", clean[(suite, task, worst["init"])])):
-            strip, reproduced = film(worker, record, spec)
-            name = f"{suite}-{task:02d}-{variation}-{role}.png"
-            Image.fromarray(strip).save(folder / name, optimize=True)
-            entry[role] = {"key": record["key"], "file": f"frames/{name}", "reproduced": reproduced}
-            filmed += 1
-            if progress:
-                progress(filmed, total)
-        index.append(entry)
-    return index
+            job = FilmJob(record, f"{suite}-{task:02d}-{variation}-{role}.png")
+            wanted[job.key] = (entry, role)
+            executor.submit(job)
+    total, failures = len(wanted), []
+    if progress:
+        progress(0, total)
+    for filmed in range(1, total + 1):
+        job, result = executor.next_completed()
+        entry, role = wanted[job.key]
+        if result.error is None:
+            (folder / job.name).write_bytes(result.png)
+            entry[role] = {"key": job.record["key"], "file": f"frames/{job.name}", "reproduced": result.reproduced}
+        else:
+            failures.append(f"no frames of {job.record['key']}: {result.error}")
+        if progress:
+            progress(filmed, total)
+    return [entry for entry in entries if "worst" in entry and "clean" in entry], failures

@@ -452,6 +452,21 @@ class _Filming:
         self.status.show(f"filming each search's worst episode and its clean pair: {filmed}/{total}")
 
 
+def _film(out: Path, records: list[dict[str, Any]], summary: dict[str, Any], pool, progress: bool) -> list[dict]:
+    """The run's strips, filmed by its own workers (see frames.film_worst); a line on stderr for each that failed."""
+    from evabench.frames import film_worst
+
+    shown = _Filming() if progress else None
+    try:
+        index, failures = film_worst(out, records, summary, pool, progress=shown)
+    finally:
+        if shown:
+            shown.status.end()
+    for line in failures:
+        print(f"warning: {line}; its search has no frames in the summary", file=sys.stderr)
+    return index
+
+
 def run_benchmark(
     spec_path: Path,
     submission_path: Path,
@@ -524,31 +539,23 @@ def run_benchmark(
             ) from None
 
     try:
-        records = campaign.run(pool, write, display)
+        try:
+            records = campaign.run(pool, write, display)
+        finally:
+            writer.close()
+            if display:
+                display.finish()
+        rec.write_sorted(episodes_path, records)
+        summary = summarize(
+            records, spec, submission, campaign.logs, provenance(spec, argv or [], started, executor, workers, code)
+        )
+        if frames and campaign.logs:
+            summary["frames"] = _film(out, records, summary, pool, progress)
+        if progress:
+            print(f"scenes built per worker: {', '.join(str(n) for n in pool.builds())}")
     except KeyboardInterrupt:
         raise UserError(f"interrupted; {out} keeps every finished episode: continue with --resume") from None
     finally:
-        writer.close()
         pool.close()
-        if display:
-            display.finish()
-    rec.write_sorted(episodes_path, records)
-    if progress:
-        print(f"scenes built per worker: {', '.join(str(n) for n in pool.builds())}")
-    summary = summarize(
-        records, spec, submission, campaign.logs, provenance(spec, argv or [], started, executor, workers, code)
-    )
-    if frames and campaign.logs:
-        from evabench.frames import film_worst
-        from evabench.work import Worker
-
-        filming = Worker(config)
-        try:
-            shown = _Filming() if progress else None
-            summary["frames"] = film_worst(out, records, summary, spec, filming, progress=shown)
-        finally:
-            filming.close()
-        if shown:
-            shown.status.end()
     (out / "summary.json").write_text(json.dumps(summary, indent=1, sort_keys=True) + "\n")
     return summary

@@ -2,6 +2,7 @@
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -70,6 +71,16 @@ def test_a_torn_last_line_is_dropped_and_rerun(reference, tmp_path):
     (out / "episodes.jsonl").write_text("".join(text[:5]) + text[5][: len(text[5]) // 2])
     run_benchmark(TINY, GOOD, out, only="variation=patch", resume=True)
     assert comparable(out / "episodes.jsonl") == comparable(reference / "episodes.jsonl")
+
+
+def test_a_run_killed_while_filming_resumes_to_the_same_frames(reference, tmp_path):
+    out = tmp_path / "filming"
+    shutil.copytree(reference, out, ignore=shutil.ignore_patterns("summary.json"))  # no summary until filmed
+    strips = sorted((out / "frames").iterdir())
+    strips[0].write_bytes(strips[0].read_bytes()[:100])  # torn as it was written
+    summary = run_benchmark(TINY, GOOD, out, only="variation=patch", resume=True)
+    assert summary["frames"] == json.loads((reference / "summary.json").read_text())["frames"]
+    assert [p.read_bytes() for p in strips] == [p.read_bytes() for p in sorted((reference / "frames").iterdir())]
 
 
 def test_an_edited_record_is_refused(reference, tmp_path):

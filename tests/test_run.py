@@ -130,11 +130,18 @@ def test_wilson_interval():
     assert rec.wilson(0, 10)[0] == 0.0 and rec.wilson(10, 10)[1] == pytest.approx(1.0)
 
 
+def same_frames(a, index_a, b, index_b) -> bool:
+    """Two folders' frame indexes are the same and not empty, and so are their strips, byte for byte."""
+    files = [entry[role]["file"] for entry in index_a for role in ("worst", "clean")]
+    return bool(index_a) and index_a == index_b and all((a / f).read_bytes() == (b / f).read_bytes() for f in files)
+
+
 @pytest.mark.slow
-def test_two_worker_processes_give_the_same_episodes(tiny_run, tmp_path):
-    out, _ = tiny_run
-    run_benchmark(TINY, GOOD, tmp_path / "two", workers=2)
+def test_two_worker_processes_give_the_same_episodes_and_frames(tiny_run, tmp_path):
+    out, summary = tiny_run
+    two = run_benchmark(TINY, GOOD, tmp_path / "two", workers=2)
     assert comparable(out / "episodes.jsonl") == comparable(tmp_path / "two" / "episodes.jsonl")
+    assert same_frames(out, summary["frames"], tmp_path / "two", two["frames"])  # filmed by the two workers
 
 
 @pytest.mark.slow
@@ -169,11 +176,12 @@ def test_cli_run_prints_the_table(tmp_path):
 
 
 @pytest.mark.slow
-def test_ray_executor_on_a_local_cluster_gives_the_same_episodes(tiny_run, tmp_path):
-    out, _ = tiny_run
+def test_ray_executor_on_a_local_cluster_gives_the_same_episodes_and_frames(tiny_run, tmp_path):
+    out, one = tiny_run
     summary = run_benchmark(TINY, GOOD, tmp_path / "ray", workers=2, executor="ray")
     assert summary["provenance"]["executor"] == {"kind": "ray", "workers": 2}
     assert comparable(out / "episodes.jsonl") == comparable(tmp_path / "ray" / "episodes.jsonl")
+    assert same_frames(out, one["frames"], tmp_path / "ray", summary["frames"])
 
 
 def test_the_worst_episode_of_each_search_is_filmed_beside_its_clean_pair(tiny_run):
@@ -193,20 +201,47 @@ def test_the_worst_episode_of_each_search_is_filmed_beside_its_clean_pair(tiny_r
 
 
 def test_filming_reports_each_episode_it_films(tiny_run, tmp_path):
+    from evabench.executors import InlineExecutor
     from evabench.frames import film_worst
-    from evabench.spec import load_spec
-    from evabench.work import Worker, WorkerConfig
+    from evabench.work import WorkerConfig
 
     out, summary = tiny_run
-    worker = Worker(WorkerConfig(spec_path=TINY, submission_path=GOOD))
+    executor = InlineExecutor(WorkerConfig(spec_path=TINY, submission_path=GOOD))
     seen = []
     try:
-        index = film_worst(tmp_path, list(rec.read_records(out / "episodes.jsonl")), summary, load_spec(TINY), worker,
-                           progress=lambda filmed, total: seen.append((filmed, total)))  # fmt: skip
+        index, failures = film_worst(tmp_path, list(rec.read_records(out / "episodes.jsonl")), summary, executor,
+                                     progress=lambda filmed, total: seen.append((filmed, total)))  # fmt: skip
     finally:
-        worker.close()
+        executor.close()
     assert seen == [(0, 4), (1, 4), (2, 4), (3, 4), (4, 4)]  # two searches: each worst episode and its clean pair
-    assert index == summary["frames"]
+    assert failures == []
+    assert same_frames(tmp_path, index, out, summary["frames"])
+
+
+def test_a_strip_that_fails_is_reported_and_the_others_are_filmed(tiny_run, tmp_path, monkeypatch):
+    from evabench import frames
+    from evabench.executors import InlineExecutor
+    from evabench.work import WorkerConfig
+
+    out, summary = tiny_run
+    rotation = next(f for f in summary["frames"] if f["variation"] == "rotation")
+    film = frames.film
+
+    def faulty(worker, record, spec):
+        if record["key"] == rotation["worst"]["key"]:
+            raise RuntimeError("the scene broke")
+        return film(worker, record, spec)
+
+    monkeypatch.setattr(frames, "film", faulty)
+    executor = InlineExecutor(WorkerConfig(spec_path=TINY, submission_path=GOOD))
+    try:
+        index, failures = frames.film_worst(tmp_path, list(rec.read_records(out / "episodes.jsonl")), summary, executor)
+    finally:
+        executor.close()
+    assert failures == [f"no frames of {rotation['worst']['key']}: filming failed: RuntimeError: the scene broke"]
+    patch = [entry for entry in summary["frames"] if entry["variation"] == "patch"]
+    assert same_frames(tmp_path, index, out, patch)  # the rotation search is left out, whole
+    assert not (tmp_path / rotation["worst"]["file"]).exists()
 
 
 @pytest.mark.slow
@@ -233,11 +268,12 @@ def test_a_worker_evicting_scenes_gives_the_episodes_of_a_fresh_one():
     assert np.array_equal(first.actions, again.actions)
 
 
-def test_batched_executor_gives_the_unbatched_episodes(tmp_path):
+def test_batched_executor_gives_the_unbatched_episodes_and_frames(tmp_path):
     batch_sub = REPO / "tests" / "plugins" / "submissions" / "batch"
-    run_benchmark(TINY, batch_sub, tmp_path / "inline", only="variation=patch", frames=False)
-    run_benchmark(TINY, batch_sub, tmp_path / "batched", only="variation=patch", executor="batched", frames=False)
+    inline = run_benchmark(TINY, batch_sub, tmp_path / "inline", only="variation=patch")
+    batched = run_benchmark(TINY, batch_sub, tmp_path / "batched", only="variation=patch", executor="batched")
     assert comparable(tmp_path / "inline" / "episodes.jsonl") == comparable(tmp_path / "batched" / "episodes.jsonl")
+    assert same_frames(tmp_path / "inline", inline["frames"], tmp_path / "batched", batched["frames"])
 
 
 def test_progress_on_a_terminal_redraws_one_line_and_elsewhere_writes_plain_lines_now_and_then():
