@@ -27,7 +27,7 @@ import numpy as np
 from evabench import memory
 from evabench import suites as libero_suites
 from evabench.errors import UserError
-from evabench.render import AddedLight, Camera, SceneRenderer
+from evabench.render import STOCK_DRAWING, AddedLight, Camera, Drawing, SceneRenderer
 from evabench.seeding import derive_seed, isolated_global_rng
 from evabench.variations import Variation, make_variation
 
@@ -151,7 +151,7 @@ class LiberoScene:
         *,
         variations: Mapping[str, Any] | Iterable[Any] = (),
         cameras: Sequence[Camera] = (),
-        antialias: bool = True,
+        drawing: Drawing = STOCK_DRAWING,
     ):
         from libero.libero.envs.env_wrapper import ControlEnv
 
@@ -192,7 +192,7 @@ class LiberoScene:
         memory.keep_render_data_on_disk(self.model)
         memory.give_back_build_memory()
         self.renderer = (
-            SceneRenderer(self.model, cameras, antialias=antialias, added_light=self.added_light) if cameras else None
+            SceneRenderer(self.model, cameras, drawing=drawing, added_light=self.added_light) if cameras else None
         )
         memory.trim()  # the uploads' scratch
         self.steps = 0
