@@ -8,7 +8,10 @@ The model keeps every texture's pixels and the meshes' normals and texture coord
 LIBERO-Object's task 0) though only a renderer's upload reads them. `keep_render_data_on_disk(model)`
 moves them into private mappings of an unlinked temporary file: every reader still sees the same bytes,
 the kernel reads them back from the file when they are read, and `evict_render_data(model)` drops them
-from the resident set after an upload.
+from the resident set after an upload. `return_render_data_to_memory(model)` undoes it before the model is
+freed (a scene's close): glibc may hand the pages out again from its heap, where they must be plain memory
+again and the file's blocks are given back. A model freed without it leaves its pages mapped from the file:
+they still read and write as memory does, and a later model on them can be moved to disk again.
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ import contextlib
 import ctypes
 import ctypes.util
 import mmap
+import os
 import tempfile
 import weakref
 from pathlib import Path
@@ -60,19 +64,28 @@ def trim() -> None:
 RENDER_DATA = ("tex_data", "mesh_normal", "mesh_texcoord", "mesh_facenormal", "mesh_facetexcoord")
 
 _on_disk: weakref.WeakKeyDictionary[mujoco.MjModel, list[tuple[int, int]]] = weakref.WeakKeyDictionary()
+#: (device, inode) of every temporary file this process mapped model data from.
+_our_files: set[tuple[str, int]] = set()
 
 
-def _in_one_anonymous_mapping(start: int, end: int) -> bool:
-    """Whether [start, end) lies inside one anonymous mapping: a large malloc's own, or glibc's heap.
-
-    In the heap, the pages stay mapped from the file after the model is freed and glibc reuses them:
-    private, they read and write as memory does (glibc zeroes what it hands out by calloc from there).
-    """
+def _plain_memory(start: int, end: int) -> bool:
+    """Whether [start, end) is covered, without a gap, by private memory a malloc may have handed out:
+    anonymous mappings (a large malloc's own, glibc's heap) or private mappings of our own temporary files
+    (left by a model freed without `return_render_data_to_memory`: private, they read and write as memory)."""
+    at = start
     for line in Path("/proc/self/maps").read_text().splitlines():
         fields = line.split()
         low, high = (int(x, 16) for x in fields[0].split("-"))
-        if low <= start < high:
-            return end <= high and (len(fields) == 5 or fields[5] == "[heap]")
+        if high <= at or low >= end:
+            continue
+        if low > at or fields[1][3] != "p":
+            return False
+        anonymous = len(fields) == 5 or fields[5] == "[heap]"
+        if not anonymous and (fields[3], int(fields[4])) not in _our_files:
+            return False
+        at = high
+        if at >= end:
+            return True
     return False
 
 
@@ -94,13 +107,15 @@ def keep_render_data_on_disk(model: mujoco.MjModel) -> bool:
     for name in RENDER_DATA:
         array = np.asarray(getattr(model, name))
         start, end = _whole_pages(array)
-        if end - start >= 16 * mmap.PAGESIZE and _in_one_anonymous_mapping(start, end):
+        if end - start >= 16 * mmap.PAGESIZE and _plain_memory(start, end):
             ranges.append((array, start, end))
     if not ranges:
         return False
     mapped = []
     try:
-        with tempfile.TemporaryFile() as file:  # unlinked at once; the mappings keep it until the model is freed
+        with tempfile.TemporaryFile() as file:  # unlinked at once; the mappings keep it while they last
+            status = os.fstat(file.fileno())
+            _our_files.add((f"{os.major(status.st_dev):02x}:{os.minor(status.st_dev):02x}", status.st_ino))
             for array, start, end in ranges:
                 offset = start - array.ctypes.data
                 file.write(memoryview(array.reshape(-1).view(np.uint8))[offset : offset + end - start])
@@ -145,9 +160,24 @@ def _file_page_runs(start: int, length: int) -> list[tuple[int, int]]:
     return [(start + int(a) * page, int(b - a) * page) for a, b in zip(edges[::2], edges[1::2], strict=True)]
 
 
+def return_render_data_to_memory(model: mujoco.MjModel, chunk: int = 8 << 20) -> None:
+    """Make the model's `RENDER_DATA` plain memory again, with the bytes it holds now (written pages too).
+
+    A chunk at a time, so that at most `chunk` bytes more are resident while it copies.
+    """
+    prot, flags = mmap.PROT_READ | mmap.PROT_WRITE, mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS | _MAP_FIXED
+    for start, length in _on_disk.pop(model, ()):
+        for at in range(start, start + length, chunk):
+            size = min(chunk, start + length - at)
+            held = ctypes.string_at(at, size)
+            if _libc.mmap(at, size, prot, flags, -1, 0) != at:
+                raise RuntimeError(f"could not map model data back into memory (errno {ctypes.get_errno()})")
+            ctypes.memmove(at, held, size)
+
+
 def render_data_on_disk(model: mujoco.MjModel) -> bool:
     return model in _on_disk
 
 
 __all__ = ["RENDER_DATA", "evict_render_data", "give_back_build_memory", "keep_render_data_on_disk",
-           "render_data_on_disk", "trim"]  # fmt: skip
+           "render_data_on_disk", "return_render_data_to_memory", "trim"]  # fmt: skip

@@ -408,6 +408,7 @@ class LiberoScene:
         if self.renderer is not None:
             self.renderer.close()
             self.renderer = None
+        memory.return_render_data_to_memory(self.model)  # before the model is freed: see evabench/memory.py
         self._control.close()
 
     def __enter__(self) -> LiberoScene:

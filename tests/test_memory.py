@@ -105,3 +105,54 @@ def test_a_built_scene_holds_no_asset_cache_and_what_only_its_renderer_reads_on_
             mapping = mapping_of(array.ctypes.data + array.nbytes // 2)
             assert "(deleted)" in mapping["line"], name
             assert mapping["Rss"] == "0 kB", f"{name}: the renderer's upload read it back; it drops it after"
+
+
+def test_data_returned_to_memory_reads_as_it_was_written_from_plain_memory():
+    model = model_with(LARGE)
+    assert memory.keep_render_data_on_disk(model)
+    pixels = np.asarray(model.tex_data)
+    pixels[model.ntexdata // 3] ^= 0xFF  # a page written while on disk: its bytes must survive the return
+    memory.evict_render_data(model)
+    written = digest(model)
+    memory.return_render_data_to_memory(model)
+    assert not memory.render_data_on_disk(model)
+    middle = mapping_of(pixels.ctypes.data + model.ntexdata // 2)
+    assert middle["line"].split()[3:5] == ["00:00", "0"], "an anonymous mapping again"
+    assert digest(model) == written
+    memory.return_render_data_to_memory(model)  # a second call is a no-op
+
+
+def test_pages_a_freed_model_left_mapped_from_our_file_count_as_memory_and_no_other_file_does(tmp_path):
+    """glibc may place a model where an earlier one, freed inside its heap, left pages mapped from our file:
+    they are private memory, so its data can go to disk too; a mapping of any other file is not memory."""
+    import mmap as mmap_module
+
+    model = model_with(LARGE)
+    assert memory.keep_render_data_on_disk(model)
+    start, end = memory._whole_pages(np.asarray(model.tex_data))
+    assert "(deleted)" in mapping_of((start + end) // 2)["line"]
+    assert memory._plain_memory(start, end)
+    assert memory._plain_memory(start - mmap_module.PAGESIZE, end)  # anonymous, then our file: no gap
+    other = tmp_path / "other.bin"
+    other.write_bytes(b"\0" * (16 * mmap_module.PAGESIZE))
+    with other.open("r+b") as f, mmap_module.mmap(f.fileno(), 0, flags=mmap_module.MAP_PRIVATE) as mapped:
+        address = np.frombuffer(mapped, dtype=np.uint8).ctypes.data
+        assert not memory._plain_memory(address, address + 16 * mmap_module.PAGESIZE)
+    memory.return_render_data_to_memory(model)
+
+
+@pytest.mark.slow
+def test_scenes_built_and_closed_one_after_another_all_keep_their_render_data_on_disk(cameras):
+    """A worker builds and evicts scenes for hours: each must give its pages back and the next go to disk."""
+    from evabench.scene import LiberoScene
+
+    for task in (0, 1, 0):
+        scene = LiberoScene("libero_object", task, cameras=cameras)
+        try:
+            assert memory.render_data_on_disk(scene.model), f"task {task}"
+            array = np.asarray(scene.model.tex_data)
+            start = array.ctypes.data
+        finally:
+            scene.close()
+        assert not memory.render_data_on_disk(scene.model)
+        assert "(deleted)" not in mapping_of(start + array.nbytes // 2)["line"]
