@@ -148,11 +148,12 @@ def test_scenes_built_and_closed_one_after_another_all_keep_their_render_data_on
 
     for task in (0, 1, 0):
         scene = LiberoScene("libero_object", task, cameras=cameras)
+        model = scene.model  # the scene's close lets go of its environment
         try:
-            assert memory.render_data_on_disk(scene.model), f"task {task}"
-            array = np.asarray(scene.model.tex_data)
+            assert memory.render_data_on_disk(model), f"task {task}"
+            array = np.asarray(model.tex_data)
             start = array.ctypes.data
         finally:
             scene.close()
-        assert not memory.render_data_on_disk(scene.model)
+        assert not memory.render_data_on_disk(model)
         assert "(deleted)" not in mapping_of(start + array.nbytes // 2)["line"]
