@@ -19,13 +19,13 @@ The images are the same bit for bit (tests/test_render_context.py).
 from __future__ import annotations
 
 import atexit
+import functools
 import hashlib
 import weakref
 from typing import Any
 
 import mujoco
 import numpy as np
-from mujoco.rendering.classic import gl_context
 
 from evabench import memory
 
@@ -78,6 +78,8 @@ def used_textures(model: mujoco.MjModel) -> set[int]:
 
 def _sharing() -> bool:
     """Whether contexts are made in one share group: with EGL, the backend of the machines evabench runs on."""
+    from mujoco.rendering.classic import gl_context  # here, not at import: it loads MUJOCO_GL's backend
+
     try:
         from mujoco import egl
     except ImportError:
@@ -87,13 +89,15 @@ def _sharing() -> bool:
 
 def _new_gl_context(width: int, height: int) -> Any:
     if not _sharing():
+        from mujoco.rendering.classic import gl_context
+
         return gl_context.GLContext(width, height)
     from mujoco import egl
 
     if _shared.root is None:
         _shared.root = egl.GLContext(1, 1)
         atexit.register(_free_root)
-    return _SharingEGLContext(_shared.root)
+    return _sharing_egl_context(_shared.root)
 
 
 def _free_root() -> None:
@@ -108,23 +112,23 @@ def _free_root() -> None:
         root._context = None
 
 
-class _SharingEGLContext(gl_context.GLContext):
-    """`mujoco.egl.GLContext`, in the share group of `share`."""
+def _sharing_egl_context(share: Any) -> Any:
+    """A `mujoco.egl.GLContext` in the share group of `share`."""
+    import ctypes
 
-    def __init__(self, share: Any):
-        import ctypes
+    from mujoco import egl
 
-        from mujoco import egl
-
-        self._context = None
-        configs, count = (egl.EGL.EGLConfig * 1)(), ctypes.c_long()
-        egl.EGL.eglChooseConfig(egl.EGL_DISPLAY, egl.EGL_ATTRIBUTES, configs, 1, count)
-        if count.value < 1:
-            raise RuntimeError("EGL found no framebuffer configuration for a shared context")
-        egl.EGL.eglBindAPI(egl.EGL.EGL_OPENGL_API)
-        self._context = egl.EGL.eglCreateContext(egl.EGL_DISPLAY, configs[0], share._context, None)
-        if not self._context:
-            raise RuntimeError("Cannot create an EGL context in the share group.")
+    context = egl.GLContext.__new__(egl.GLContext)
+    context._context = None
+    configs, count = (egl.EGL.EGLConfig * 1)(), ctypes.c_long()
+    egl.EGL.eglChooseConfig(egl.EGL_DISPLAY, egl.EGL_ATTRIBUTES, configs, 1, count)
+    if count.value < 1:
+        raise RuntimeError("EGL found no framebuffer configuration for a shared context")
+    egl.EGL.eglBindAPI(egl.EGL.EGL_OPENGL_API)
+    context._context = egl.EGL.eglCreateContext(egl.EGL_DISPLAY, configs[0], share._context, None)
+    if not context._context:
+        raise RuntimeError("Cannot create an EGL context in the share group.")
+    return context
 
 
 class RenderContext:
@@ -183,7 +187,7 @@ class RenderContext:
         if height > self.height or width > self.width:
             raise ValueError(f"{height}x{width} images do not fit this context's {self.height}x{self.width} buffers")
         self.users += 1
-        return _Renderer(self, height, width)
+        return _renderer_class()(self, height, width)
 
     def release(self) -> None:
         """One renderer fewer; the last frees the context, handing back the textures other contexts share."""
@@ -204,35 +208,42 @@ class RenderContext:
         self.gl.free()
 
 
-class _Renderer(mujoco.Renderer):
-    """`mujoco.Renderer` drawing in a `RenderContext` rather than in a GL context of its own."""
+@functools.cache
+def _renderer_class() -> type:
+    """`mujoco.Renderer` drawing in a `RenderContext`: made on first use, since mujoco defines Renderer only
+    once MUJOCO_GL's backend loads (a wrong backend must reach the backend check, not fail at import)."""
 
-    def __init__(self, context: RenderContext, height: int, width: int):  # mujoco.Renderer's fields, no context
-        self._context = context
-        self._gl_context = context.gl
-        self._mjr_context = context.mjr
-        self._width, self._height = width, height
-        self._model = context.model
-        self._scene = mujoco.MjvScene(model=context.model, maxgeom=MAX_GEOM)
-        self._scene_option = mujoco.MjvOption()
-        self._rect = mujoco.MjrRect(0, 0, width, height)
-        self._depth_rendering = False
-        self._segmentation_rendering = False
+    class _Renderer(mujoco.Renderer):
+        """`mujoco.Renderer` drawing in a `RenderContext` rather than in a GL context of its own."""
 
-    def update_scene(self, data: mujoco.MjData, camera: Any = -1, scene_option: mujoco.MjvOption | None = None):
-        super().update_scene(data, camera=camera, scene_option=scene_option)
-        scene = self._scene
-        shadowed = scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] and any(
-            scene.lights[i].castshadow for i in range(scene.nlight)
-        )
-        if shadowed and not self._context.shadows:
-            raise RuntimeError(
-                "a light casts MuJoCo shadows, but none did when this render context was made without a "
-                "shadow map: make the SceneRenderer after setting light_castshadow"
+        def __init__(self, context: RenderContext, height: int, width: int):  # mujoco.Renderer's fields, no context
+            self._context = context
+            self._gl_context = context.gl
+            self._mjr_context = context.mjr
+            self._width, self._height = width, height
+            self._model = context.model
+            self._scene = mujoco.MjvScene(model=context.model, maxgeom=MAX_GEOM)
+            self._scene_option = mujoco.MjvOption()
+            self._rect = mujoco.MjrRect(0, 0, width, height)
+            self._depth_rendering = False
+            self._segmentation_rendering = False
+
+        def update_scene(self, data: mujoco.MjData, camera: Any = -1, scene_option: mujoco.MjvOption | None = None):
+            super().update_scene(data, camera=camera, scene_option=scene_option)
+            scene = self._scene
+            shadowed = scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] and any(
+                scene.lights[i].castshadow for i in range(scene.nlight)
             )
+            if shadowed and not self._context.shadows:
+                raise RuntimeError(
+                    "a light casts MuJoCo shadows, but none did when this render context was made without a "
+                    "shadow map: make the SceneRenderer after setting light_castshadow"
+                )
 
-    def close(self) -> None:
-        if getattr(self, "_mjr_context", None) is not None:
-            self._mjr_context = None
-            self._gl_context = None
-            self._context.release()
+        def close(self) -> None:
+            if getattr(self, "_mjr_context", None) is not None:
+                self._mjr_context = None
+                self._gl_context = None
+                self._context.release()
+
+    return _Renderer
