@@ -577,10 +577,13 @@ def test_openpi_orientation_is_robosuites_frame_turned_180_degrees(scene):
     """openpi's LIBERO example sends robosuite's frame rotated 180 degrees; our default sends the same picture."""
     from robosuite.utils.binding_utils import MjRenderContextOffscreen
 
-    MjRenderContextOffscreen(scene.env.sim, device_id=-1)
+    robosuites = MjRenderContextOffscreen(scene.env.sim, device_id=-1)
     scene.reset(0)
     ours = scene.observe().images
     for name, robosuite_name in (("agentview", "agentview"), ("wrist", "robot0_eye_in_hand")):
+        # robosuite's render draws in whatever GL context is current (it makes its own current only when made),
+        # and drawing ours made ours current: draw robosuite's frame in robosuite's context
+        robosuites.gl_ctx.make_current()
         raw = scene.env.sim.render(camera_name=robosuite_name, width=64, height=64)
         openpi_input = raw[::-1, ::-1].astype(float)
         up = ours[name]
