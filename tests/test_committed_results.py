@@ -42,6 +42,7 @@ def test_there_are_committed_results_to_re_run():
         "eva-libero-lite-clean/visuomotor",
         "eva-libero-lite/oracle",
         "eva-libero-lite/visuomotor",
+        "eva-libero-lite-fast/visuomotor",
     }
 
 

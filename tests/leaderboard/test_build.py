@@ -377,5 +377,6 @@ def test_the_committed_leaderboard_builds_with_every_result_accepted(tmp_path):
     report = build_site(REPO / "leaderboard", tmp_path / "site", [REPO / "benchmark_specs"])
     assert report.rejected == []
     accepted = {f"{r.spec.name}/{r.name}" for r in report.included}
-    assert {"eva-libero-lite-clean/visuomotor", "eva-libero-lite/oracle", "eva-libero-lite/visuomotor"} <= accepted
+    assert {"eva-libero-lite-clean/visuomotor", "eva-libero-lite/oracle", "eva-libero-lite/visuomotor",
+            "eva-libero-lite-fast/visuomotor"} <= accepted  # fmt: skip
     assert (tmp_path / "site" / "policies" / "eva-libero-lite-clean" / "visuomotor.html").is_file()
