@@ -18,7 +18,7 @@ from typing import Any
 
 from evabench import suites as libero_suites
 from evabench.errors import SpecError, clip
-from evabench.render import BOX_SUBDIVISIONS, PROFILES, Drawing
+from evabench.render import PROFILES, STOCK_DRAWING, Drawing
 from evabench.validation import did_you_mean, field_path, load_document, non_finite_numbers, path_inside
 from evabench.variations import PARAMETERS
 
@@ -48,9 +48,9 @@ class RenderSettings:
     profile: str = "stock"
     """The render profile the knobs start from (evabench.render.PROFILES)."""
     profile_version: int = 1
-    reflections: bool = True
-    mesh_cell_mm: float = 0.0
-    box_quads: int = BOX_SUBDIVISIONS
+    reflections: bool = STOCK_DRAWING.reflections
+    mesh_cell_mm: float = STOCK_DRAWING.mesh_cell_mm
+    box_quads: int = STOCK_DRAWING.box_quads
 
     @classmethod
     def resolve(cls, raw: Mapping[str, Any]) -> RenderSettings:
@@ -79,11 +79,9 @@ class RenderSettings:
         """Resolved, as the spec hash sees it. Specs from before profiles existed named only the backend and
         anti-aliasing; with every other knob at the stock profile's they resolve as they did then, so their
         hashes (and the results that cite them) still hold."""
-        out = dataclasses.asdict(self)
-        stock = {"profile": "stock", "profile_version": 1, **dataclasses.asdict(PROFILES["stock"].drawing)}
-        if all(out[k] == v for k, v in stock.items() if k != "antialias"):
-            out = {"backend": self.backend, "antialias": self.antialias}
-        return out
+        if (self.profile, self.profile_version) == ("stock", 1) and set(self.overrides) <= {"antialias"}:
+            return {"backend": self.backend, "antialias": self.antialias}
+        return dataclasses.asdict(self)
 
     def describe(self) -> str:
         """One line for a reader: the profile, what the spec changed of it, and whether it is LIBERO's image."""
