@@ -590,7 +590,7 @@ out = {}
 for name, img in images.items():
     jpeg = tf.io.decode_image(tf.image.encode_jpeg(img), expand_animations=False, dtype=tf.uint8)
     out[name + "/jpeg"] = jpeg.numpy()
-    resized = tf.image.resize(jpeg, (224, 224), method="lanczos3", drawing=Drawing(antialias=True))
+    resized = tf.image.resize(jpeg, (224, 224), method="lanczos3", antialias=True)
     resized = tf.cast(tf.clip_by_value(tf.round(resized), 0, 255), tf.uint8)
     out[name + "/resized"] = resized.numpy()
     image = tf.image.convert_image_dtype(resized, tf.float32)[None]

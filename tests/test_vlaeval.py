@@ -622,7 +622,7 @@ def test_each_record_names_the_instruction_the_server_received(tmp_module, tmp_p
                 "name": "two-tasks",
                 "version": 1,
                 "seed": 3,
-                "render": {"backend": "egl", "drawing": Drawing(antialias=False)},
+                "render": {"backend": "egl", "antialias": False},
                 "suites": {"libero_goal": {"tasks": [0, 3], "init_states": {"first": 1}, "max_steps": 2}},
                 "variations": {},
                 "protocol": {
