@@ -75,7 +75,7 @@ def compare_runs(a: Path, b: Path) -> Comparison:
     result = Comparison(spec_hashes=(_spec_hash(a), _spec_hash(b)))
     for key in sorted(first.keys() & second.keys()):
         x, y = first[key], second[key]
-        group = x["phase"] + (f"/{x['variation']}" if x["variation"] else "")
+        group = x["phase"] + (f"/{x['variation']}" if x["variation"] else "") + (f"@{x['arm']}" if "arm" in x else "")
         counts = result.groups.setdefault(group, [0, 0])
         if x["actions_sha256"] == y["actions_sha256"]:
             counts[0] += 1

@@ -4,10 +4,13 @@ Per suite and task, the clean episodes of the evaluation init states run
 first; they are the reference trajectories of the objective. Then, per
 (task, variation), one driver walks the protocol: random samples, CMA-ES
 generations, distributions at listed generations, the Best evaluation from the
-final distribution, and the scale-ratio ablation. Drivers are generators that
-yield batches of episodes; all of them advance together, so an executor with
-several workers is kept busy. Every random draw comes from the spec's seed and
-the episode's identity.
+final distribution, the scale-ratio ablation and, where the spec asks, the Top
+phase (its k highest-scoring configurations run again). Each ablation arm (the
+same search with some settings changed, or random search) has a driver of its
+own per (task, variation), from the same clean references; its episodes carry
+the arm's name. Drivers are generators that yield batches of episodes; all of
+them advance together, so an executor with several workers is kept busy.
+Every random draw comes from the spec's seed and the episode's identity.
 """
 
 from __future__ import annotations
@@ -30,7 +33,7 @@ from evabench.spec import Spec
 from evabench.variations import make_variation
 from evabench.work import EpisodeJob, Outcome
 
-PHASES = ("clean", "random", "optimized", "ablation-generation", "best", "ablation-scale")
+PHASES = ("clean", "random", "optimized", "ablation-generation", "best", "ablation-scale", "top")
 Batch = list[EpisodeJob]
 Driver = Generator[Batch, list[dict[str, Any]], None]
 
@@ -98,9 +101,14 @@ def _indices(values) -> str:
     return ", ".join(str(v) for v in values)
 
 
-def job_key(phase: str, suite: str, task: int, variation: str | None, generation: int | None, index: int) -> str:
+def job_key(
+    phase: str, suite: str, task: int, variation: str | None, generation: int | None, index: int,
+    arm: str | None = None,
+) -> str:  # fmt: skip
+    """An episode's identity: 'phase/suite/task/variation[@arm]/generation/index', sortable by phase."""
     gen = f"g{generation:03d}" if generation is not None else "-"
-    return f"{PHASES.index(phase)}-{phase}/{suite}/{task:02d}/{variation or '-'}/{gen}/{index:04d}"
+    label = f"{variation}@{arm}" if arm else variation or "-"
+    return f"{PHASES.index(phase)}-{phase}/{suite}/{task:02d}/{label}/{gen}/{index:04d}"
 
 
 @dataclass
@@ -110,6 +118,7 @@ class SearchLog:
     suite: str
     task: int
     variation: str
+    arm: str | None = None
     generations: list[dict[str, Any]] = field(default_factory=list)
     final: dict[str, Any] | None = None
     stopped_early_at: int | None = None
@@ -155,18 +164,25 @@ class Campaign:
 
     def upper_bound(self) -> int:
         p = self.spec.protocol
+        top = p.evaluation_episodes if p.ablation_top_k else 0
         per_variation = (
             p.random_episodes
             + p.optimized.population * p.optimized.generations
             + p.evaluation_episodes * (1 + len(p.ablation_generations) + len(p.ablation_scale_ratios))
+            + top
         )
+        for arm in p.ablation_arms:
+            best = p.evaluation_episodes if arm.optimized.optimizer != "random" else 0
+            per_variation += arm.optimized.population * arm.optimized.generations + best + top
         total = 0
         for suite, task in self.tasks():
             total += len(suite.init_states) + per_variation * len(self.variations_for(suite.name, task))
         return total
 
-    def job(self, suite, task, variation, phase, index, init, *, generation=None, candidate=None, z=None) -> EpisodeJob:
-        key = job_key(phase, suite.name, task, variation, generation, index)
+    def job(
+        self, suite, task, variation, phase, index, init, *, generation=None, candidate=None, z=None, arm=None
+    ) -> EpisodeJob:
+        key = job_key(phase, suite.name, task, variation, generation, index, arm)
         params = None
         if z is not None:
             space = make_variation(self.spec.variations[variation]).space
@@ -176,7 +192,7 @@ class Campaign:
             key=key, suite=suite.name, task=task, init=int(init), variation=variation, phase=phase, index=index,
             seed=derive_seed(self.spec.seed, "episode", key), max_steps=suite.max_steps,
             wait_steps=self.spec.protocol.wait_steps,
-            generation=generation, candidate=candidate, z=z, params=params,
+            generation=generation, candidate=candidate, z=z, params=params, arm=arm,
         )  # fmt: skip
 
     # --- drivers ----------------------------------------------------------
@@ -185,32 +201,52 @@ class Campaign:
         yield [self.job(suite, task, None, "clean", i, init) for i, init in enumerate(suite.init_states)]
 
     def variation_driver(self, suite, task, kind) -> Driver:
+        """Random samples, then the spec's own search of one (task, variation)."""
         spec, p = self.spec, self.spec.protocol
         space = make_variation(spec.variations[kind]).space
         inits = suite.init_states
-        log = SearchLog(suite.name, task, kind)
-        self.logs.append(log)
-
         random_z = [
             space.sample_uniform(derive_rng(spec.seed, "random", suite.name, task, kind, j), 1)[0]
             for j in range(p.random_episodes)
         ]
         yield [self.job(suite, task, kind, "random", j, inits[j % len(inits)], z=z) for j, z in enumerate(random_z)]
+        yield from self._search(suite, task, kind, None, p.optimized, p.early_stopping)
 
-        optimizer = make_optimizer(p.optimized, space.dim, derive_seed(spec.seed, "search", suite.name, task, kind))
-        stopper = PlateauStopper(p.early_stopping.window, p.early_stopping.min_delta,
-                                 p.early_stopping.min_generations, p.early_stopping.enabled)  # fmt: skip
+    def arm_driver(self, suite, task, kind, arm) -> Driver:
+        """An ablation arm's search of one (task, variation)."""
+        yield from self._search(suite, task, kind, arm.name, arm.optimized, arm.early_stopping)
+
+    def _search(self, suite, task, kind, arm, settings, stopping_settings) -> Driver:
+        """Generations of candidates, then the phases that measure what the search found.
+
+        Every search of a (task, variation) draws from the same seeds, the spec's own as before arms existed:
+        the same init state for each candidate, and for the same optimizer the same samples until their
+        settings make them part. So arms differ by their settings, not by luck, and an arm that only runs
+        all generations repeats the spec's search up to where the plateau rule stopped it. An arm's keys
+        carry its name. Ablation generations and scale ratios are the spec's own search's.
+        """
+        spec, p = self.spec, self.spec.protocol
+        space = make_variation(spec.variations[kind]).space
+        inits = suite.init_states
+        log = SearchLog(suite.name, task, kind, arm)
+        self.logs.append(log)
+        ablations = arm is None
+        optimizer = make_optimizer(settings, space.dim, derive_seed(spec.seed, "search", suite.name, task, kind))
+        stopper = PlateauStopper(stopping_settings.window, stopping_settings.min_delta,
+                                 stopping_settings.min_generations, stopping_settings.enabled)  # fmt: skip
         generations_run = 0
-        for g in range(p.optimized.generations):
-            if g in p.ablation_generations:
+        searched: list[dict[str, Any]] = []
+        for g in range(settings.generations):
+            if ablations and g in p.ablation_generations:
                 yield self._from_distribution(suite, task, kind, "ablation-generation", optimizer.distribution(), g)
             dist = optimizer.distribution()
             x = optimizer.ask()
             batch = []
             for c, z in enumerate(x):
                 init = derive_rng(spec.seed, "candidate-init", suite.name, task, kind, g, c).choice(inits)
-                batch.append(self.job(suite, task, kind, "optimized", c, init, generation=g, candidate=c, z=z))
+                batch.append(self.job(suite, task, kind, "optimized", c, init, generation=g, candidate=c, z=z, arm=arm))
             results = yield batch
+            searched += results
             fitness = np.array([r["objective"]["value"] for r in results])
             optimizer.tell(x, fitness)
             generations_run = g + 1
@@ -218,23 +254,48 @@ class Campaign:
             if stopper.update(np.array([r["objective"]["normalized"] for r in results])):
                 log.stopped_early_at = generations_run
                 break
-        if generations_run in p.ablation_generations:
+        if ablations and generations_run in p.ablation_generations:
             yield self._from_distribution(
                 suite, task, kind, "ablation-generation", optimizer.distribution(), generations_run
             )
         final = optimizer.distribution()
-        log.final = {"generations": generations_run, **self._distribution_entry(final, space)}
-        yield self._from_distribution(suite, task, kind, "best", final, None)
-        for i, ratio in enumerate(p.ablation_scale_ratios):
-            yield self._from_distribution(suite, task, kind, "ablation-scale", final, i, scale=ratio)
+        if final is None:  # random search: no distribution to sample a Best phase from
+            log.final = {"generations": generations_run}
+        else:
+            log.final = {"generations": generations_run, **self._distribution_entry(final, space)}
+            yield self._from_distribution(suite, task, kind, "best", final, None, arm=arm)
+        if ablations:
+            for i, ratio in enumerate(p.ablation_scale_ratios):
+                yield self._from_distribution(suite, task, kind, "ablation-scale", final, i, scale=ratio)
+        if p.ablation_top_k:
+            yield self._top(suite, task, kind, searched, p.ablation_top_k, arm)
 
-    def _from_distribution(self, suite, task, kind, phase, dist, generation, scale: float = 1.0) -> Batch:
+    def _top(self, suite, task, kind, searched, k, arm) -> Batch:
+        """The k highest-scoring configurations of a search run again, in turn, on the evaluation init states."""
+        ranked = sorted(searched, key=lambda r: (-r["objective"]["value"], r["key"]))[:k]
+        inits = suite.init_states
+        return [
+            self.job(
+                suite,
+                task,
+                kind,
+                "top",
+                j,
+                inits[j % len(inits)],
+                candidate=j % len(ranked),
+                z=np.array(ranked[j % len(ranked)]["params_normalized"]),
+                arm=arm,
+            )  # fmt: skip
+            for j in range(self.spec.protocol.evaluation_episodes)
+        ]
+
+    def _from_distribution(self, suite, task, kind, phase, dist, generation, scale: float = 1.0, arm=None) -> Batch:
         n = self.spec.protocol.evaluation_episodes
         rng = derive_rng(self.spec.seed, phase, suite.name, task, kind, generation)
         z = dist.sample(rng, n, scale)
         inits = suite.init_states
         return [
-            self.job(suite, task, kind, phase, j, inits[j % len(inits)], generation=generation, z=z[j])
+            self.job(suite, task, kind, phase, j, inits[j % len(inits)], generation=generation, z=z[j], arm=arm)
             for j in range(n)
         ]
 
@@ -251,7 +312,7 @@ class Campaign:
         values = [r["objective"]["value"] for r in results]
         return {
             "generation": g,
-            "sampled_from": self._distribution_entry(dist, space),
+            "sampled_from": self._distribution_entry(dist, space) if dist is not None else None,  # random search: none
             "fitness_median": float(np.median(values)),
             "fitness_best": float(np.max(values)),
             "failures": sum(1 for r in results if not r["success"]),
@@ -290,6 +351,8 @@ class Campaign:
             "wall_seconds": round(outcome.wall_seconds, 3),
             "act_seconds": round(outcome.act_seconds, 3),
         }
+        if job.arm is not None:  # only then: the records of specs without arms keep their digests
+            record["arm"] = job.arm
         if job.phase == "clean":
             record["actions"] = np.round(outcome.actions, 12).tolist()
         else:
@@ -327,7 +390,9 @@ class Campaign:
 
         clean = [self.clean_driver(s, t) for s, t in self.tasks()]
         self._drive(clean, executor, on_record, take, progress)
-        variation = [self.variation_driver(s, t, v) for s, t in self.tasks() for v in self.variations_for(s.name, t)]
+        searched = [(s, t, v) for s, t in self.tasks() for v in self.variations_for(s.name, t)]
+        variation = [self.variation_driver(s, t, v) for s, t, v in searched]
+        variation += [self.arm_driver(s, t, v, arm) for arm in self.spec.protocol.ablation_arms for s, t, v in searched]
         self._drive(variation, executor, on_record, take, progress)
         return all_records
 

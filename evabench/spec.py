@@ -160,6 +160,9 @@ class OptimizerSettings:
     """Initial mean, the same in every normalized coordinate."""
     lr_adapt: bool = False
     """Learning-rate adaptation (cmaes only)."""
+    adapt_sigma: bool = True
+    """False holds the step size at sigma0 while the covariance's shape still adapts (cma only: pycma's
+    AdaptSigma), the paper's fixed-step-size ablation."""
 
 
 @dataclass(frozen=True)
@@ -170,6 +173,23 @@ class EarlyStopping:
     min_delta: float = 0.05
     """Stop when the moving average improved by less than this over `window` generations."""
     min_generations: int = 10
+
+
+@dataclass(frozen=True)
+class Arm:
+    """A search run beside the spec's own for an ablation: the protocol's optimizer and early stopping with
+    some settings changed. Each arm searches every (task, variation) the spec does, from the same clean
+    references; its episodes are kept apart from the spec's failure rates."""
+
+    name: str
+    optimized: OptimizerSettings
+    early_stopping: EarlyStopping
+    paper: str | None = None
+    """The configuration of the paper's ablation tables this arm stands for (shown beside its row)."""
+
+
+#: The name the summary gives the spec's own search beside its arms.
+METHOD = "method"
 
 
 @dataclass(frozen=True)
@@ -197,6 +217,16 @@ class Protocol:
     """Generations at which the search distribution's failure rate is measured."""
     ablation_scale_ratios: tuple[float, ...] = ()
     """Ratios by which the final covariance is scaled to measure failure rate."""
+    ablation_arms: tuple[Arm, ...] = ()
+    """Other searches run beside the spec's own (fixed step sizes, no early stopping, random search)."""
+    ablation_top_k: int = 0
+    """When > 0, every search ends by running its k highest-scoring configurations again, on the
+    evaluation init states (the Top phase): a measure that random search and CMA-ES share."""
+
+    def searches(self) -> tuple[tuple[str | None, OptimizerSettings, EarlyStopping], ...]:
+        """(arm name or None for the spec's own, optimizer, early stopping) of every search per (task, variation)."""
+        own = (None, self.optimized, self.early_stopping)
+        return (own, *((a.name, a.optimized, a.early_stopping) for a in self.ablation_arms))
 
     def failure_weight(self, max_steps: int) -> float:
         weight = self.objective.failure_weight
@@ -226,6 +256,7 @@ class Spec:
         out = _plain(dataclasses.asdict(self))
         out.pop("source")
         out["render"] = self.render.to_dict()
+        _drop_later_defaults(out["protocol"])
         for settings in out["variations"].values():
             if "image" in settings:
                 settings.pop("image")
@@ -236,6 +267,16 @@ class Spec:
         """sha256 of the canonical JSON of the resolved spec."""
         text = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _drop_later_defaults(protocol: dict[str, Any]) -> None:
+    """Leave out settings added after specs were first hashed while they hold their defaults, so that the
+    specs from before them keep their hashes (the ablation arms' own settings are all kept)."""
+    if protocol["optimized"]["adapt_sigma"]:
+        del protocol["optimized"]["adapt_sigma"]
+    for name, default in (("ablation_arms", []), ("ablation_top_k", 0)):
+        if protocol[name] == default:
+            del protocol[name]
 
 
 def _plain(value: Any) -> Any:
@@ -400,9 +441,10 @@ class _Builder:
 
     def protocol(self, body: dict[str, Any], suites: tuple[SuiteSettings, ...]) -> Protocol:
         where = ["protocol"]
-        optimized = OptimizerSettings(**body["optimized"])
-        if optimized.lr_adapt and optimized.optimizer != "cmaes":
-            self.problem([*where, "optimized", "lr_adapt"], "learning-rate adaptation needs optimizer: cmaes")
+        optimized = self.optimizer(body["optimized"], [*where, "optimized"])
+        if optimized.optimizer == "random":
+            self.problem([*where, "optimized", "optimizer"], "random search belongs in an ablation arm")
+        early_stopping = EarlyStopping(**body.get("early_stopping", {}))
         objective = ObjectiveSettings(**body.get("objective", {}))
         if objective.failure_weight != "auto" and suites:
             longest = max(suites, key=lambda s: s.max_steps)
@@ -421,14 +463,47 @@ class _Builder:
                     [*where, "ablations", "generations", i],
                     f"generation {g} is beyond the budget of {optimized.generations} generations",
                 )
+        arms = tuple(
+            self.arm(name, arm, optimized, early_stopping, [*where, "ablations", "arms", name])
+            for name, arm in ablations.get("arms", {}).items()
+        )
+        top_k = ablations.get("top_k", 0)
+        if top_k > body["evaluation"]["episodes_per_task"]:
+            self.problem(
+                [*where, "ablations", "top_k"],
+                f"must be at most the evaluation's {body['evaluation']['episodes_per_task']} episodes per task, "
+                f"which re-run the top configurations (got {top_k})",
+            )
         return Protocol(
             clean=body.get("clean", {}).get("enabled", True),
             wait_steps=body.get("wait_steps", 10),
             random_episodes=body["random"]["episodes_per_task"],
             optimized=optimized,
-            early_stopping=EarlyStopping(**body.get("early_stopping", {})),
+            early_stopping=early_stopping,
             objective=objective,
             evaluation_episodes=body["evaluation"]["episodes_per_task"],
             ablation_generations=generations,
             ablation_scale_ratios=tuple(float(r) for r in ablations.get("scale_ratios", ())),
+            ablation_arms=arms,
+            ablation_top_k=top_k,
         )
+
+    def optimizer(self, body: dict[str, Any], where: list[Any]) -> OptimizerSettings:
+        settings = OptimizerSettings(**body)
+        if settings.lr_adapt and settings.optimizer != "cmaes":
+            self.problem([*where, "lr_adapt"], "learning-rate adaptation needs optimizer: cmaes")
+        if not settings.adapt_sigma and settings.optimizer != "cma":
+            self.problem([*where, "adapt_sigma"], "a fixed step size needs optimizer: cma (pycma's AdaptSigma)")
+        return settings
+
+    def arm(self, name: str, body: dict[str, Any], optimized: OptimizerSettings, early_stopping: EarlyStopping,
+            where: list[Any]) -> Arm:  # fmt: skip
+        """The arm `body` describes: the spec's own optimizer and early stopping with its settings changed."""
+        if name == METHOD:
+            self.problem(where, f"'{METHOD}' names the spec's own search; choose another name")
+        changes = {k: v for k, v in body.items() if k not in ("early_stopping", "paper")}
+        if "optimizer" in changes:  # another optimizer starts from its own step-size defaults
+            changes = {"lr_adapt": False, "adapt_sigma": True, **changes}
+        settings = self.optimizer(dataclasses.asdict(optimized) | changes, where)
+        stopping = dataclasses.replace(early_stopping, **body.get("early_stopping", {}))
+        return Arm(name=name, optimized=settings, early_stopping=stopping, paper=body.get("paper"))

@@ -23,6 +23,8 @@ WORST_PER_SEARCH = 3
 def summarize(records: list[dict[str, Any]], spec, submission, logs, provenance: dict[str, Any]) -> dict[str, Any]:
     by: dict[tuple, list[dict]] = defaultdict(list)
     for r in records:
+        if r.get("arm") is not None:
+            continue  # an ablation arm's: kept apart from the spec's failure rates (see `arms`)
         by[(r["suite"], r["variation"], r["phase"])].append(r)
         by[(r["suite"], r["task"], r["variation"], r["phase"])].append(r)
     suites = {}
@@ -46,7 +48,8 @@ def summarize(records: list[dict[str, Any]], spec, submission, logs, provenance:
                     task_entry[kind] = phases
             entry["tasks"][str(t)] = task_entry
         suites[s.name] = entry
-    return {
+    own = [log for log in logs if log.arm is None]
+    out = {
         "schema": rec.SUMMARY_SCHEMA,
         "spec": {"name": spec.name, "version": spec.version, "hash": spec.hash, "seed": spec.seed},
         "submission": {
@@ -55,15 +58,23 @@ def summarize(records: list[dict[str, Any]], spec, submission, logs, provenance:
             "privileged": submission.privileged,
         },  # fmt: skip
         "suites": suites,
-        "searches": [_search_entry(log, records) for log in logs],
+        "searches": [_search_entry(log, records) for log in own],
         "episodes": len(records),
         "records_sha256": records_digest(records),
         "provenance": provenance,
     }
+    if spec.protocol.ablation_arms or spec.protocol.ablation_top_k:
+        arm_logs = [log for log in logs if log.arm is not None]
+        out["arm_searches"] = [{"arm": log.arm, **_search_entry(log, records)} for log in arm_logs]
+        out["arms"] = arms_table(records, spec, logs)
+    return out
 
 
 def _search_entry(log, records) -> dict[str, Any]:
-    mine = [r for r in records if (r["suite"], r["task"], r["variation"]) == (log.suite, log.task, log.variation)]
+    mine = [
+        r for r in records
+        if (r["suite"], r["task"], r["variation"], r.get("arm")) == (log.suite, log.task, log.variation, log.arm)
+    ]  # fmt: skip
     curve = defaultdict(list)
     for r in mine:
         if r["phase"] == "ablation-generation":
@@ -94,6 +105,51 @@ def _search_entry(log, records) -> dict[str, Any]:
             for r in worst
         ],  # fmt: skip
     }
+
+
+def arms_table(records: list[dict[str, Any]], spec, logs) -> dict[str, Any]:
+    """Per suite, variation and search (the spec's own as `METHOD`, then each arm): what it found and cost.
+
+    - `best`, `top`: failure rates of its Best phase (from its final distribution; none for random search)
+      and of its Top phase (its top-k configurations run again);
+    - `search`: the failure rate over the search's own candidates, and `episodes`, how many it ran;
+    - `generations`, `stopped_early`: per task, generations run and whether the plateau rule ended them;
+    - `first_failure`: per task, how many candidate episodes it took to the first failed one (None: none);
+    - `wall_seconds`: the episodes' own wall time summed (search, Best and Top; not the pool's wall clock).
+    """
+    from evabench.spec import METHOD
+
+    names = [METHOD, *(a.name for a in spec.protocol.ablation_arms)]
+    by: dict[tuple, list[dict]] = defaultdict(list)
+    for r in records:
+        if r["variation"] is not None and r["phase"] in ("optimized", "best", "top"):
+            by[(r["suite"], r["variation"], r.get("arm") or METHOD)].append(r)
+    table: dict[str, Any] = {}
+    for s in spec.suites:
+        for kind in spec.variations:
+            for name in names:
+                mine = by[(s.name, kind, name)]
+                if not mine:
+                    continue
+                searches = [g for g in logs if (g.suite, g.variation, g.arm or METHOD) == (s.name, kind, name)]
+                phase = {p: [r for r in mine if r["phase"] == p] for p in ("optimized", "best", "top")}
+                table.setdefault(s.name, {}).setdefault(kind, {})[name] = {
+                    "best": rec.rate(phase["best"]) if phase["best"] else None,
+                    "top": rec.rate(phase["top"]) if phase["top"] else None,
+                    "search": rec.rate(phase["optimized"]),
+                    "episodes": len(phase["optimized"]),
+                    "generations": {str(log.task): len(log.generations) for log in searches},
+                    "stopped_early": {str(log.task): log.stopped_early_at is not None for log in searches},
+                    "first_failure": {str(log.task): _first_failure(phase["optimized"], log.task) for log in searches},
+                    "wall_seconds": round(sum(r["wall_seconds"] for r in mine), 1),
+                }
+    return table
+
+
+def _first_failure(candidates: list[dict[str, Any]], task: int) -> int | None:
+    """Candidate episodes run, in the order the search asked for them, up to and including its first failure."""
+    ordered = sorted((r for r in candidates if r["task"] == task), key=lambda r: (r["generation"], r["candidate"]))
+    return next((i + 1 for i, r in enumerate(ordered) if not r["success"]), None)
 
 
 def records_digest(records: list[dict[str, Any]]) -> str:

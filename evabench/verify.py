@@ -159,8 +159,8 @@ def check_integrity(run: Path, spec, submission, summary, manifest, records) -> 
         problems.append(f"episodes.jsonl does not hold the spec's protocol: {exc}")
         return problems
     again = summarize(replayed, spec, submission, campaign.logs, summary["provenance"])
-    for section in ("suites", "searches"):
-        if again[section] != summary[section]:
+    for section in ("suites", "searches", "arms", "arm_searches"):
+        if again.get(section) != summary.get(section):
             problems.append(f"summary.json: '{section}' does not follow from the episodes (the summary was edited)")
     return problems
 

@@ -45,6 +45,8 @@ class EpisodeJob:
     """Normalized parameters in [-1, 1]^d."""
     params: tuple[float, ...] | None = None
     """The same in physical units."""
+    arm: str | None = None
+    """The ablation arm whose search this episode is part of (None: the spec's own search, or no search)."""
 
     def run_on(self, worker: Worker) -> Outcome:
         return worker.run(self)
@@ -67,7 +69,7 @@ def job_from(record: dict[str, Any], spec) -> EpisodeJob:
         key=record["key"], suite=record["suite"], task=record["task"], init=record["init"],
         variation=record["variation"], phase=record["phase"], index=record["index"], seed=record["seed"],
         max_steps=record["max_steps"], wait_steps=record["wait_steps"], generation=record["generation"],
-        candidate=record["candidate"], z=z, params=params,
+        candidate=record["candidate"], z=z, params=params, arm=record.get("arm"),
     )  # fmt: skip
 
 

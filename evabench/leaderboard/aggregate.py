@@ -91,6 +91,8 @@ def episodes_frame(records: Iterable[dict[str, Any]]) -> pd.DataFrame:
             "actions_sha256": r["actions_sha256"],
             "digest": r["digest"],
         }
+        if "arm" in r:
+            row["arm"] = r["arm"]
         for name, value in sorted((r["params"] or {}).items()):
             row[f"param.{name}"] = value
         rows.append(row)
@@ -103,6 +105,13 @@ def episodes_frame(records: Iterable[dict[str, Any]]) -> pd.DataFrame:
     frame["generation"] = frame["generation"].astype("Int64")
     frame["candidate"] = frame["candidate"].astype("Int64")
     return frame
+
+
+def own_search(frame: pd.DataFrame) -> pd.DataFrame:
+    """The Clean, Random and Best episodes of the spec's own search: an ablation arm's (column `arm`, present
+    only where a spec has arms) never count in its failure rates."""
+    main = frame[frame["phase"].isin([CLEAN, *(p for p, _ in PHASES)])]
+    return main[main["arm"].isna()] if "arm" in main.columns else main
 
 
 def failure_rates(frame: pd.DataFrame, by: list[str]) -> pd.DataFrame:
@@ -124,7 +133,7 @@ def failure_rates(frame: pd.DataFrame, by: list[str]) -> pd.DataFrame:
 
 def table_cells(frame: pd.DataFrame) -> dict[CellKey, Cell]:
     """The cells of a verified result's block: per (condition, suite or average, phase)."""
-    main = frame[frame["phase"].isin([CLEAN, *(p for p, _ in PHASES)])]
+    main = own_search(frame)
     cells: dict[CellKey, Cell] = {}
     per_suite = failure_rates(main, ["condition", "suite", "phase"])
     pooled = failure_rates(main, ["condition", "phase"]).assign(suite=AVERAGE)
@@ -197,7 +206,7 @@ def mark_worst(blocks: list[Block], columns: list[str]) -> None:
 
 def task_rows(frame: pd.DataFrame) -> list[dict[str, Any]]:
     """Per (suite, task): the cells of each condition and phase."""
-    main = frame[frame["phase"].isin([CLEAN, *(p for p, _ in PHASES)])]
+    main = own_search(frame)
     rates = failure_rates(main, ["suite", "task", "condition", "phase"])
     rows: dict[tuple[str, int], dict[str, Any]] = {}
     for r in rates.itertuples(index=False):

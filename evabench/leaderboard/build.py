@@ -18,6 +18,7 @@ import evabench
 from evabench.errors import UserError
 from evabench.leaderboard import aggregate as agg
 from evabench.leaderboard import pages, plots
+from evabench.leaderboard.ablations import ablation_tables, load_paper_ablations
 from evabench.leaderboard.reported import ReportedTable, load_reported
 from evabench.leaderboard.results import REPORTED_FOLDER, Rejected, Result, load_results, load_specs, unusable
 from evabench.spec import Spec
@@ -56,7 +57,8 @@ def build_site(results: Path, out: Path, spec_folders: list[Path]) -> BuildRepor
     accepted, rejected = load_results(results, specs)
     tables, bad_tables = load_reported(results / REPORTED_FOLDER)
     report = BuildReport([], rejected, tables, bad_tables, warnings)
-    files = site_files(accepted, tables, list(specs.values()), report)
+    paper_ablations = load_paper_ablations(results / REPORTED_FOLDER / "ablations")
+    files = site_files(accepted, tables, list(specs.values()), report, paper_ablations)
     write_site(out, files)
     report.files = len(files)
     return report
@@ -72,12 +74,17 @@ class Shown:
 
 
 def site_files(
-    results: list[Result], tables: list[ReportedTable], specs: list[Spec], report: BuildReport | None = None
+    results: list[Result],
+    tables: list[ReportedTable],
+    specs: list[Spec],
+    report: BuildReport | None = None,
+    paper_ablations: list[dict[str, Any]] | None = None,
 ) -> dict[str, bytes]:
     """Every file of the site, path -> bytes. Results that cannot be shown go to `report.rejected`."""
     report = report if report is not None else BuildReport()
     files: dict[str, bytes] = {}
     common = {
+        "paper_ablations": paper_ablations or [],
         "version": evabench.__version__,
         "counts": None,  # known once every result has been tried; a policy page's footer goes without
         "conditions": agg.CONDITIONS,
@@ -293,6 +300,7 @@ def policy_files(result: Result, block: agg.Block, columns: list[str], common: d
         "frames": frames,
         "worst": agg.worst_configurations(summary, spec),
         "downloads": downloads,
+        "ablations": ablation_tables(summary, spec, common["paper_ablations"]),
     }
     files[f"policies/{result.key}.html"] = _text(pages.render("policy.html", **context))
     return files

@@ -1,4 +1,4 @@
-"""CMA-ES in the normalized box [-1, 1]^d, through pycma ('cma') or cmaes ('cmaes').
+"""CMA-ES in the normalized box [-1, 1]^d, through pycma ('cma') or cmaes ('cmaes'); random search ('random').
 
 Both draw only from generators seeded by us: pycma through its `randn` option
 (with `seed: nan`, so it neither seeds nor reads `np.random`), cmaes from its
@@ -71,6 +71,7 @@ class PycmaSearch:
                 "tolfun": 0,
                 "tolx": 0,
                 "tolfunhist": 0,
+                "AdaptSigma": settings.adapt_sigma,  # True: pycma's default step-size adaptation
             },
         )
 
@@ -112,5 +113,26 @@ class CmaesSearch:
         return Distribution(center=np.array(opt._mean, dtype=float), cov=opt._sigma**2 * np.array(opt._C, dtype=float))
 
 
-def make_optimizer(settings: OptimizerSettings, dim: int, seed: int) -> PycmaSearch | CmaesSearch:
-    return (PycmaSearch if settings.optimizer == "cma" else CmaesSearch)(settings, dim, seed)
+class RandomSearch:
+    """Uniform samples of the box, a population per generation, learning nothing: the baseline CMA-ES must beat
+    at an equal number of episodes. It has no search distribution, so no Best phase."""
+
+    def __init__(self, settings: OptimizerSettings, dim: int, seed: int):
+        self.popsize, self.dim = settings.population, dim
+        self.rng = np.random.default_rng(seed)
+
+    def ask(self) -> np.ndarray:
+        return self.rng.uniform(-1.0, 1.0, size=(self.popsize, self.dim))
+
+    def tell(self, x: np.ndarray, fitness: np.ndarray) -> None:
+        pass
+
+    def distribution(self) -> None:
+        return None
+
+
+SEARCHES = {"cma": PycmaSearch, "cmaes": CmaesSearch, "random": RandomSearch}
+
+
+def make_optimizer(settings: OptimizerSettings, dim: int, seed: int) -> PycmaSearch | CmaesSearch | RandomSearch:
+    return SEARCHES[settings.optimizer](settings, dim, seed)

@@ -1,0 +1,165 @@
+"""The ablation tables of a result whose spec runs ablation arms, with the paper's numbers beside ours.
+
+A spec's arms (see evabench.spec.Arm) fall into the paper's two ablation tables by what they change: a fixed
+step size (or another learning-rate setting) goes into the step-size table, other early stopping into the
+early-stopping table; random search goes into the equal-budget comparison, which the paper does not make.
+The spec's own search is a row of every table. An arm's `paper` names the paper's configuration it stands
+for; the paper's own method rows stand beside ours. The paper's numbers
+(`leaderboard/reported/ablations/*.json`, schema `evabench.reported-ablations/1`) are shown as reported,
+labelled with their source and setting, never as reproduced.
+"""
+
+from __future__ import annotations
+
+import json
+import statistics
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from evabench.spec import METHOD, Arm, Spec
+
+REPORTED_ABLATIONS = "evabench.reported-ablations/1"
+#: The tables, in the order a page shows them: (id, title, what it asks).
+TABLES = (
+    ("step_size", "Step size: fixed against adapted",
+     "The failure rate of the Best phase (episodes sampled from the final distribution) and the generations each "
+     "search ran before its plateau rule stopped it (its convergence), mean over tasks."),
+    ("early_stopping", "Early stopping against a fixed number of generations",
+     "Best failure rate, generations run, and the search's own episode time per task (the episodes' wall time "
+     "summed: one worker's time, whatever the pool)."),
+    ("budget", "CMA-ES against random search at an equal budget",
+     "The same number of candidate episodes per search: uniform samples against CMA-ES. Top: each search's k "
+     "highest-scoring configurations run again on the evaluation init states. First failure: candidate "
+     "episodes until the first failed one, median over tasks."),
+)  # fmt: skip
+
+
+@dataclass
+class Row:
+    name: str
+    """`METHOD` or the arm's name."""
+    settings: str
+    entry: dict[str, Any]
+    """The summary's arms entry of this search (see evabench.summary.arms_table)."""
+    paper: dict[str, Any] | None = None
+
+    @property
+    def generations(self) -> float | None:
+        """Generations run, mean over tasks."""
+        values = list(self.entry["generations"].values())
+        return statistics.fmean(values) if values else None
+
+    @property
+    def stopped(self) -> str:
+        """How many of its tasks' searches the plateau rule ended ('' where none did)."""
+        flags = list(self.entry["stopped_early"].values())
+        return f"stopped early in {sum(flags)} of {len(flags)}" if any(flags) else ""
+
+    @property
+    def minutes(self) -> float | None:
+        """The search's episodes' own wall time per task, in minutes."""
+        tasks = len(self.entry["generations"])
+        return self.entry["wall_seconds"] / 60 / tasks if tasks else None
+
+    @property
+    def first_failure(self) -> str:
+        """The median over tasks of the candidate episodes to the first failure; a task without one ranks last."""
+        values = list(self.entry["first_failure"].values())
+        if not values:
+            return "—"
+        found = sorted(v for v in values if v is not None)
+        missing = len(values) - len(found)
+        middle = (found + [None] * missing)[(len(values) - 1) // 2]
+        per_task = self.entry["episodes"] // len(values)
+        text = f"{middle}" if middle is not None else f"none in {per_task}"
+        return text + (f" (none in {missing} of {len(values)} tasks)" if missing else "")
+
+
+@dataclass
+class Table:
+    id: str
+    title: str
+    note: str
+    suite: str
+    variation: str
+    rows: list[Row] = field(default_factory=list)
+    paper_source: dict[str, Any] | None = None
+    paper_setting: str = ""
+
+
+def load_paper_ablations(folder: Path) -> list[dict[str, Any]]:
+    """The reported ablation documents in `folder` that carry this evabench's schema; others are skipped."""
+    documents = []
+    for path in sorted(folder.glob("*.json")) if folder.is_dir() else ():
+        document = json.loads(path.read_text(encoding="utf-8"))
+        if isinstance(document, dict) and document.get("schema") == REPORTED_ABLATIONS:
+            documents.append(document)
+    return documents
+
+
+def table_of(arm: Arm, spec: Spec) -> str:
+    """Which table an arm belongs in, by what it changes against the spec's own search."""
+    own = spec.protocol.optimized
+    if arm.optimized.optimizer == "random":
+        return "budget"
+    if not arm.optimized.adapt_sigma or arm.optimized.lr_adapt != own.lr_adapt:
+        return "step_size"
+    if arm.early_stopping != spec.protocol.early_stopping:
+        return "early_stopping"
+    return "other"
+
+
+def settings_text(optimized, early_stopping) -> str:
+    """A search's settings in a few words: optimizer, step size, budget, early stopping."""
+    if optimized.optimizer == "random":
+        step = "uniform samples"
+    elif not optimized.adapt_sigma:
+        step = f"sigma fixed at {optimized.sigma0:g}"
+    elif optimized.lr_adapt:
+        step = f"sigma0 {optimized.sigma0:g}, learning-rate adaptation"
+    else:
+        step = f"sigma0 {optimized.sigma0:g}, adapted"
+    stop = "early stopping" if early_stopping.enabled else "all generations"
+    budget = f"{optimized.population} x {optimized.generations}"
+    return f"{optimized.optimizer}: {step}; {budget}; {stop}"
+
+
+def ablation_tables(summary: dict[str, Any], spec: Spec, paper: list[dict[str, Any]]) -> list[Table]:
+    """Per suite and variation, the tables the spec's arms fill (none where the spec has no arms)."""
+    arms = {a.name: a for a in spec.protocol.ablation_arms}
+    if not arms or "arms" not in summary:
+        return []
+    reported = paper[0] if paper else None
+    method_row = {tid: _paper_row(reported, tid, None) for tid, _, _ in TABLES}
+    out = []
+    for suite, variations in summary["arms"].items():
+        for variation, searches in variations.items():
+            for tid, title, note in TABLES:
+                members = [name for name in searches if name in arms and table_of(arms[name], spec) == tid]
+                if not members:
+                    continue
+                table = Table(tid, title, note, suite, variation)
+                if reported is not None:
+                    table.paper_source, table.paper_setting = reported["source"], reported["setting"]
+                own = spec.protocol
+                table.rows.append(Row(METHOD, settings_text(own.optimized, own.early_stopping), searches[METHOD],
+                                      method_row[tid]))  # fmt: skip
+                for name in members:
+                    arm = arms[name]
+                    table.rows.append(Row(name, settings_text(arm.optimized, arm.early_stopping), searches[name],
+                                          _paper_row(reported, tid, arm.paper)))  # fmt: skip
+                if not any(row.paper for row in table.rows):
+                    table.paper_source = None
+                out.append(table)
+    return out
+
+
+def _paper_row(reported: dict[str, Any] | None, table: str, configuration: str | None) -> dict[str, Any] | None:
+    """The paper's row of `table` for a configuration, or its method's row where configuration is None."""
+    if reported is None:
+        return None
+    for row in reported["tables"].get(table, []):
+        if (configuration is None and row.get("method")) or row["configuration"] == configuration:
+            return row
+    return None

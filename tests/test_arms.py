@@ -1,0 +1,283 @@
+"""Ablation arms (other searches beside a spec's own) and the Top phase, on a tiny spec with a state-only toy."""
+
+import json
+import shutil
+from collections import Counter
+
+import numpy as np
+import pytest
+import yaml
+
+from evabench import records as rec
+from evabench.errors import SpecError
+from evabench.run import run_benchmark
+from evabench.search import make_optimizer
+from evabench.spec import OptimizerSettings, load_spec
+from evabench.summary import _first_failure
+from tests.conftest import REPO
+from tests.test_run import GOOD, comparable
+
+ARMS = REPO / "tests" / "specs" / "arms.yaml"
+
+
+def write_variant(tmp_path, edit, name="variant.yaml"):
+    """The arms spec with `edit` applied to its mapping, written beside a copy of its patch image."""
+    shutil.copytree(ARMS.parent / "patches", tmp_path / "patches", dirs_exist_ok=True)
+    raw = yaml.safe_load(ARMS.read_text())
+    edit(raw)
+    path = tmp_path / name
+    path.write_text(yaml.safe_dump(raw, sort_keys=False))
+    return path
+
+
+@pytest.fixture(scope="module")
+def arms_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("arms")
+    summary = run_benchmark(ARMS, GOOD, out, frames=False)
+    return out, summary, list(rec.read_records(out / "episodes.jsonl"))
+
+
+# --- the spec ------------------------------------------------------------
+
+
+def test_an_arm_is_the_specs_own_search_with_its_settings_changed():
+    spec = load_spec(ARMS)
+    fixed, every, random = spec.protocol.ablation_arms
+    own = spec.protocol.optimized
+    assert (fixed.name, fixed.optimized.adapt_sigma, fixed.optimized.sigma0) == ("fixed-large", False, 0.6)
+    assert fixed.paper == "fixed sigma (large)" and fixed.early_stopping.enabled
+    assert not every.early_stopping.enabled and every.optimized == own
+    assert (fixed.optimized.population, fixed.optimized.generations) == (own.population, own.generations)
+    assert random.optimized.optimizer == "random" and random.early_stopping == spec.protocol.early_stopping
+    assert spec.protocol.ablation_top_k == 2
+
+
+def test_specs_without_arms_keep_their_hash():
+    """Hashes of the committed specs, as their results record them: the new settings must not enter them."""
+    for name in ("eva-libero-lite", "eva-libero-lite-fast", "eva-libero-lite-clean"):
+        for result in (REPO / "leaderboard" / name).iterdir():
+            run = json.loads((result / "run.json").read_text())
+            assert load_spec(REPO / "benchmark_specs" / f"{name}.yaml").hash == run["spec_hash"], result
+
+
+def test_a_changed_arm_changes_the_spec_hash(tmp_path):
+    base = load_spec(ARMS).hash
+    other = write_variant(tmp_path, lambda raw: raw["protocol"]["ablations"]["arms"]["fixed-large"].update(sigma0=0.5))
+    assert load_spec(other).hash != base
+
+
+@pytest.mark.parametrize(
+    ("edit", "field", "message"),
+    [
+        (lambda p: p["ablations"]["arms"].update({"x": {"optimizer": "cmaes", "adapt_sigma": False}}),
+         "protocol.ablations.arms.x.adapt_sigma", "a fixed step size needs optimizer: cma"),
+        (lambda p: p["ablations"]["arms"].update({"x": {"lr_adapt": True}}),
+         "protocol.ablations.arms.x.lr_adapt", "learning-rate adaptation needs optimizer: cmaes"),
+        (lambda p: p["ablations"]["arms"].update({"method": {"sigma0": 0.2}}),
+         "protocol.ablations.arms.method", "names the spec's own search"),
+        (lambda p: p["ablations"]["arms"].update({"Big Arm": {"sigma0": 0.2}}),
+         "protocol.ablations.arms", "must be a name of lower-case letters"),
+        (lambda p: p["ablations"]["arms"].update({"x": {"sigma": 0.2}}),
+         "protocol.ablations.arms.x.sigma", "unknown key"),
+        (lambda p: p["ablations"].update(top_k=3), "protocol.ablations.top_k", "at most the evaluation's 2"),
+        (lambda p: p["optimized"].update(optimizer="random"), "protocol.optimized.optimizer", "ablation arm"),
+    ],
+)  # fmt: skip
+def test_a_bad_arm_names_the_file_and_field(tmp_path, edit, field, message):
+    path = write_variant(tmp_path, lambda raw: edit(raw["protocol"]), name="bad.yaml")
+    with pytest.raises(SpecError) as caught:
+        load_spec(path)
+    text = str(caught.value)
+    assert "bad.yaml" in text and field in text and message in text, text
+
+
+def test_an_arm_that_switches_to_cmaes_may_adapt_its_learning_rate(tmp_path):
+    path = write_variant(
+        tmp_path,
+        lambda raw: raw["protocol"]["ablations"]["arms"].update({"lra": {"optimizer": "cmaes", "lr_adapt": True}}),
+    )
+    lra = load_spec(path).protocol.ablation_arms[-1]
+    assert (lra.optimized.optimizer, lra.optimized.lr_adapt, lra.optimized.adapt_sigma) == ("cmaes", True, True)
+
+
+# --- the optimizers --------------------------------------------------------
+
+
+def pycma_sigmas(adapt_sigma: bool) -> list[float]:
+    """pycma's own step size after each of 6 generations on a sphere."""
+    settings = OptimizerSettings(optimizer="cma", population=6, generations=6, sigma0=0.3, adapt_sigma=adapt_sigma)
+    search = make_optimizer(settings, 2, seed=5)
+    sigmas = []
+    for _ in range(6):
+        x = search.ask()
+        search.tell(x, -np.sum((x - 0.5) ** 2, axis=1))
+        sigmas.append(search.es.sigma)
+    return sigmas
+
+
+def test_a_fixed_step_size_holds_while_the_default_adapts_it():
+    assert pycma_sigmas(False) == [0.3] * 6
+    adapted = pycma_sigmas(True)
+    assert all(abs(s - 0.3) > 1e-6 for s in adapted[1:])
+
+
+def test_a_fixed_step_size_still_moves_the_mean_towards_better_candidates():
+    settings = OptimizerSettings(optimizer="cma", population=8, generations=20, sigma0=0.2, adapt_sigma=False)
+    search = make_optimizer(settings, 2, seed=3)
+    for _ in range(20):
+        x = search.ask()
+        search.tell(x, -np.sum((x - 0.5) ** 2, axis=1))
+    assert np.allclose(search.distribution().mean, 0.5, atol=0.15)
+
+
+def test_random_search_draws_uniformly_from_its_seed_and_learns_nothing():
+    settings = OptimizerSettings(optimizer="random", population=500, generations=1)
+    a, b = make_optimizer(settings, 3, seed=11), make_optimizer(settings, 3, seed=11)
+    first = a.ask()
+    a.tell(first, np.arange(500.0))  # fitness changes nothing
+    b.tell(b.ask(), -np.arange(500.0))
+    assert np.array_equal(a.ask(), b.ask())
+    assert first.min() >= -1 and first.max() <= 1
+    assert np.allclose(first.mean(axis=0), 0, atol=0.1) and np.allclose(first.var(axis=0), 1 / 3, atol=0.05)
+    assert a.distribution() is None
+
+
+# --- the run -------------------------------------------------------------
+
+
+def by(records, arm=None):
+    return Counter(r["phase"] for r in records if r.get("arm") == arm and r["variation"] == "patch")
+
+
+@pytest.mark.slow
+def test_each_arm_runs_its_own_search_with_the_same_budget(arms_run):
+    _, summary, records = arms_run
+    assert by(records) == {"random": 2, "optimized": 6, "ablation-generation": 2, "best": 2, "top": 2}
+    assert by(records, "fixed-large") == by(records, "all-generations") == {"optimized": 6, "best": 2, "top": 2}
+    assert by(records, "random-search") == {"optimized": 6, "top": 2}  # no distribution, so no Best
+    keys = [r["key"] for r in records]
+    assert len(set(keys)) == len(keys) and all(
+        "@random-search/" in r["key"] for r in records if r.get("arm") == "random-search"
+    )
+    assert summary["episodes"] == len(records)
+
+
+@pytest.mark.slow
+def test_arms_leave_the_specs_own_episodes_and_failure_rates_as_they_were(arms_run, tmp_path):
+    out, summary, _ = arms_run
+
+    def without_arms(raw):
+        raw["protocol"]["ablations"] = {"generations": [0]}
+
+    plain = run_benchmark(write_variant(tmp_path, without_arms), GOOD, tmp_path / "plain", frames=False)
+    own = [r for r in comparable(out / "episodes.jsonl") if "arm" not in r and r["phase"] != "top"]
+    assert own == comparable(tmp_path / "plain" / "episodes.jsonl")
+    assert summary["suites"] == plain["suites"] and summary["searches"] == plain["searches"]
+    assert "arms" not in plain and "arm_searches" not in plain
+
+
+@pytest.mark.slow
+def test_the_fixed_arm_samples_at_its_own_step_size(arms_run):
+    _, summary, _ = arms_run
+    fixed = next(s for s in summary["arm_searches"] if s["arm"] == "fixed-large")
+    own = next(s for s in summary["searches"] if s["variation"] == "patch")
+    assert np.allclose(fixed["generations"][0]["sampled_from"]["cov"], 0.6**2 * np.eye(2))
+    assert np.allclose(own["generations"][0]["sampled_from"]["cov"], 0.1**2 * np.eye(2))  # the default sigma0
+
+
+@pytest.mark.slow
+def test_the_top_phase_runs_the_k_highest_scoring_candidates_again(arms_run):
+    _, _, records = arms_run
+    for arm in (None, "fixed-large", "random-search"):
+        candidates = [r for r in records if r.get("arm") == arm and r["phase"] == "optimized"]
+        ranked = sorted(candidates, key=lambda r: (-r["objective"]["value"], r["key"]))
+        top = sorted((r for r in records if r.get("arm") == arm and r["phase"] == "top"), key=lambda r: r["index"])
+        assert [r["params_normalized"] for r in top] == [ranked[0]["params_normalized"], ranked[1]["params_normalized"]]
+        assert [r["init"] for r in top] == [0, 1]  # the evaluation init states, in turn
+
+
+@pytest.mark.slow
+def test_the_arms_table_follows_from_the_episodes(arms_run):
+    out, summary, records = arms_run
+    table = summary["arms"]["libero_spatial"]["patch"]
+    assert list(table) == ["method", "fixed-large", "all-generations", "random-search"]
+    for name, entry in table.items():
+        arm = None if name == "method" else name
+        mine = [r for r in records if r.get("arm") == arm and r["variation"] == "patch"]
+        for phase in ("best", "top"):
+            episodes = [r for r in mine if r["phase"] == phase]
+            assert entry[phase] == (rec.rate(episodes) if episodes else None)
+        assert entry["search"] == rec.rate([r for r in mine if r["phase"] == "optimized"])
+        assert entry["episodes"] == 6 and entry["generations"] == {"0": 2}
+        searched = [r for r in mine if r["phase"] in ("optimized", "best", "top")]
+        assert entry["wall_seconds"] == pytest.approx(sum(r["wall_seconds"] for r in searched), abs=0.1)
+    rec.check_summary(json.loads((out / "summary.json").read_text()), "summary.json")
+    for r in records:
+        rec.check_record(r, r["key"])
+
+
+def test_episodes_to_the_first_failure_count_in_the_order_the_search_asked():
+    def candidate(g, c, success):
+        return {"task": 0, "generation": g, "candidate": c, "success": success}
+
+    asked = [candidate(1, 0, False), candidate(0, 1, True), candidate(0, 0, True), candidate(0, 2, False)]
+    assert _first_failure(asked, 0) == 3  # g0 c0, g0 c1, then g0 c2 failed
+    assert _first_failure([candidate(0, 0, True)], 0) is None
+    assert _first_failure(asked, 1) is None
+
+
+@pytest.mark.slow
+def test_an_edited_arms_table_is_detected(arms_run, tmp_path):
+    from evabench.verify import verify_run
+
+    out, _, _ = arms_run
+    copy = tmp_path / "run"
+    shutil.copytree(out, copy)
+    summary = json.loads((copy / "summary.json").read_text())
+    summary["arms"]["libero_spatial"]["patch"]["random-search"]["top"]["failures"] -= 1
+    (copy / "summary.json").write_text(json.dumps(summary))
+    problems = verify_run(copy, 0).problems
+    assert any("'arms' does not follow from the episodes" in p for p in problems), problems
+
+
+@pytest.mark.slow
+def test_a_run_with_arms_resumes_to_the_same_episodes(arms_run, tmp_path):
+    out, _, records = arms_run
+    part = tmp_path / "part"
+    shutil.copytree(out, part)
+    (part / "summary.json").unlink()
+    lines = (part / "episodes.jsonl").read_text().splitlines(keepends=True)
+    kept = [line for line in lines if json.loads(line)["phase"] in ("clean", "random") or '"arm"' in line][:-3]
+    (part / "episodes.jsonl").write_text("".join(kept))
+    run_benchmark(ARMS, GOOD, part, resume=True, frames=False)
+    assert comparable(part / "episodes.jsonl") == comparable(out / "episodes.jsonl")
+
+
+@pytest.mark.slow
+def test_the_leaderboard_counts_only_the_specs_own_search(arms_run):
+    from evabench.leaderboard import aggregate as agg
+
+    _, _, records = arms_run
+    with_arms = agg.table_cells(agg.episodes_frame(records))
+    own = agg.table_cells(agg.episodes_frame([r for r in records if "arm" not in r]))
+    assert with_arms == own
+
+
+@pytest.mark.slow
+def test_arms_draw_from_the_specs_seeds_so_one_that_only_runs_longer_repeats_its_search(arms_run):
+    """Common random numbers: the tiny search never stops early, so 'all-generations' is the spec's own."""
+    _, _, records = arms_run
+
+    def searched(arm):
+        rows = [r for r in records if r.get("arm") == arm and r["phase"] in ("optimized", "best")]
+        return sorted((r["phase"], r["generation"], r["candidate"], r["init"], r["params_normalized"],
+                       r["actions_sha256"]) for r in rows)  # fmt: skip
+
+    assert searched("all-generations") == searched(None)
+    fixed = {(r["generation"], r["candidate"]): r["init"] for r in records if r.get("arm") == "fixed-large"}
+    own = {
+        (r["generation"], r["candidate"]): r["init"]
+        for r in records
+        if r.get("arm") is None and r["phase"] == "optimized"
+    }
+    assert fixed == own  # the same init state for each candidate, whatever the step size
