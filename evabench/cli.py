@@ -108,13 +108,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--steps", type=int, default=5)
     p.set_defaults(handler=cmd_check_policy)
 
-    from evabench import demos, serve
+    from evabench import adversarial, demos, serve
     from evabench.leaderboard import register as register_leaderboard
     from evabench.policies.visuomotor import train
 
     serve.register(sub)
     register_leaderboard(sub)
     demos.register(sub)
+    adversarial.register(sub)
     train.register(sub)
     return parser
 

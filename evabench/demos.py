@@ -22,6 +22,14 @@ actually executed when it differs from the label in `actions`.
 
 The same plan gives the same files: the expert and the scenes are
 deterministic and every random draw comes from `derive_rng(seed, ...)`.
+
+A plan may instead list its episodes one by one, each with a variation and its
+parameters (`evabench adversarial-data` writes such plans from a run's search):
+the scenes then carry the variations and render settings of the spec the plan
+names, each episode file records its variation, parameters and where they came
+from, and with `keep_per_group: N` the per-task files keep the first N
+successful episodes of each (task, variation) in plan order, the collection
+running further listed episodes only while a group has fewer.
 """
 
 from __future__ import annotations
@@ -51,6 +59,36 @@ EXPERT = "evabench.policies.oracle:OraclePolicy"
 
 
 @dataclass(frozen=True)
+class DemoJob:
+    """One episode of a plan: a task's init state, and a variation with its parameters where the plan lists one."""
+
+    task: int
+    init: int
+    variation: str | None = None
+    params: tuple[float, ...] | None = None
+    """In physical units, in the order of the variation's parameters."""
+    source: str | None = None
+    """Where the parameters come from (e.g. the run's search and episode they were found in)."""
+    index: int = 0
+    """Its place among the plan's episodes of the same task and variation."""
+
+    @property
+    def file(self) -> str:
+        if self.variation is None:
+            return episode_name(self.task, self.init)
+        return f"task{self.task:02d}_{self.variation}{self.index:03d}_init{self.init:03d}.hdf5"
+
+    @property
+    def group(self) -> tuple[int, str | None]:
+        return (self.task, self.variation)
+
+    def to_json(self) -> dict[str, Any]:
+        out = asdict(self)
+        out["params"] = list(self.params) if self.params is not None else None
+        return out
+
+
+@dataclass(frozen=True)
 class DemoPlan:
     """What to collect. Everything that decides the files' contents is here."""
 
@@ -73,15 +111,29 @@ class DemoPlan:
     """Whether episodes the expert (or learner) did not finish go into the per-task files."""
     learner_sha256: tuple[tuple[str, str], ...] = field(default=())
     """The learner's weights, so a resumed round is known to use the same ones."""
+    spec: str | None = None
+    """A spec file whose variations and render settings the scenes take (with `episodes`)."""
+    spec_hash: str | None = None
+    """Its hash when the plan was written: a changed spec is refused."""
+    episodes: tuple[DemoJob, ...] = ()
+    """The episodes one by one, instead of every task with every init state."""
+    keep_per_group: int | None = None
+    """Keep the first N successful episodes of each (task, variation), in plan order."""
 
-    def jobs(self) -> list[tuple[int, int]]:
-        return [(task, init) for task in self.tasks for init in self.inits]
+    def jobs(self) -> list[DemoJob]:
+        if self.episodes:
+            return list(self.episodes)
+        return [DemoJob(task, init) for task in self.tasks for init in self.inits]
 
     def to_json(self) -> dict[str, Any]:
         data = asdict(self)
         data["cameras"] = [asdict(c) for c in self.cameras]
         data["tasks"], data["inits"] = list(self.tasks), list(self.inits)
         data["learner_sha256"] = [list(pair) for pair in self.learner_sha256]
+        data["episodes"] = [job.to_json() for job in self.episodes]
+        for name in ("spec", "spec_hash", "episodes", "keep_per_group"):  # plans written before these compare equal
+            if not data[name]:
+                del data[name]
         return data
 
 
@@ -147,6 +199,11 @@ class Collector:
         self.plan = plan
         self.recorder = _Recorder(plan, OraclePolicy(), learner)
         self.scenes: dict[int, Any] = {}
+        self.variations: Any = ()
+        self.drawing = Drawing(antialias=plan.antialias)
+        if plan.spec is not None:
+            spec = load_plan_spec(plan)
+            self.variations, self.drawing = spec.variations, spec.render.drawing
 
     def scene(self, task: int):
         from evabench.scene import LiberoScene
@@ -154,30 +211,37 @@ class Collector:
         if task not in self.scenes:
             for old in self.scenes.values():
                 old.close()
-            drawing = Drawing(antialias=self.plan.antialias)
-            self.scenes = {task: LiberoScene(self.plan.suite, task, cameras=self.plan.cameras, drawing=drawing)}
+            self.scenes = {
+                task: LiberoScene(
+                    self.plan.suite, task, variations=self.variations, cameras=self.plan.cameras, drawing=self.drawing
+                )  # fmt: skip
+            }
         return self.scenes[task]
 
-    def collect(self, task: int, init: int, folder: Path) -> dict[str, Any]:
+    def collect(self, job: DemoJob, folder: Path) -> dict[str, Any]:
         """Run one episode and write its file; returns a short record of it."""
         from evabench.episode import run_episode
         from evabench.seeding import derive_rng, derive_seed
 
         plan = self.plan
+        task, init = job.task, job.init
         scene = self.scene(task)
         states: list[np.ndarray] = []
 
         def keep_state(scene, step):
             states.append(scene.env.sim.get_state().flatten())
 
-        self.recorder.start(derive_rng(plan.seed, "demos", plan.suite, task, init))
-        context = task_context(plan.suite, task, derive_seed(plan.seed, "demos-task", plan.suite, task, init))
+        varied = () if job.variation is None else (job.variation, job.index)  # plain plans keep their draws
+        self.recorder.start(derive_rng(plan.seed, "demos", plan.suite, task, init, *varied))
+        context = task_context(plan.suite, task, derive_seed(plan.seed, "demos-task", plan.suite, task, init, *varied))
         began = time.perf_counter()
         result = run_episode(
             scene,
             self.recorder,
             context,
             init,
+            job.variation,
+            job.params,
             max_steps=plan.max_steps,
             observer=keep_state,
             wait_steps=plan.wait_steps,
@@ -192,13 +256,23 @@ class Collector:
             "steps": len(steps),
             "seconds": round(time.perf_counter() - began, 3),
         }
-        write_episode(folder / EPISODES_DIR / episode_name(task, init), steps, states[: len(steps)], record)
+        if job.variation in ("illumination", "patch"):  # the oracle sees no camera: the clean trajectory, varied
+            record["pair"] = json.dumps({"task": task, "init": init, "variation": None})
+        if job.variation is not None:
+            record.update(variation=job.variation, params=json.dumps(list(job.params or ())), source=job.source or "",
+                          applied=json.dumps(result.start.applied, sort_keys=True, default=_plain))  # fmt: skip
+        write_episode(folder / EPISODES_DIR / job.file, steps, states[: len(steps)], record)
         return record
 
     def close(self) -> None:
         for scene in self.scenes.values():
             scene.close()
         self.scenes = {}
+
+
+def _plain(value: Any) -> Any:
+    """numpy values as JSON can hold them."""
+    return value.tolist() if hasattr(value, "tolist") else float(value)
 
 
 def write_episode(path: Path, steps: list[dict[str, Any]], states: Sequence[np.ndarray], record: dict) -> None:
@@ -266,9 +340,21 @@ def _init_worker(plan_json: str) -> None:
     _COLLECTOR = Collector(plan_from_json(json.loads(plan_json)))
 
 
-def _collect(task: int, init: int, folder: str) -> dict[str, Any]:
+def _collect(job: DemoJob, folder: str) -> dict[str, Any]:
     assert _COLLECTOR is not None
-    return _COLLECTOR.collect(task, init, Path(folder))
+    return _COLLECTOR.collect(job, Path(folder))
+
+
+def load_plan_spec(plan: DemoPlan):
+    """The spec a plan names, refused if it changed since the plan was written."""
+    from evabench.spec import load_spec
+
+    spec = load_spec(plan.spec)
+    if plan.spec_hash is not None and spec.hash != plan.spec_hash:
+        raise UserError(
+            f"{plan.spec} changed since the plan was written (hash {spec.hash[:12]}, the plan's {plan.spec_hash[:12]})"
+        )
+    return spec
 
 
 def plan_from_json(data: dict[str, Any]) -> DemoPlan:
@@ -286,10 +372,17 @@ def plan_from_json(data: dict[str, Any]) -> DemoPlan:
         beta=float(data["beta"]),
         keep_failures=bool(data["keep_failures"]),
         learner_sha256=tuple(tuple(pair) for pair in data["learner_sha256"]),
+        spec=data.get("spec"),
+        spec_hash=data.get("spec_hash"),
+        episodes=tuple(
+            DemoJob(**{**job, "params": tuple(job["params"]) if job["params"] is not None else None})
+            for job in data.get("episodes", ())
+        ),
+        keep_per_group=data.get("keep_per_group"),
     )
 
 
-def prepare(plan: DemoPlan, folder: Path) -> list[tuple[int, int]]:
+def prepare(plan: DemoPlan, folder: Path) -> list[DemoJob]:
     """Write or check the plan file; the jobs still to run."""
     folder.mkdir(parents=True, exist_ok=True)
     plan_path = folder / PLAN_FILE
@@ -307,39 +400,95 @@ def prepare(plan: DemoPlan, folder: Path) -> list[tuple[int, int]]:
     for stale in (folder / EPISODES_DIR).glob("*.partial"):
         stale.unlink()
     done = {p.name for p in (folder / EPISODES_DIR).glob("*.hdf5")}
-    return [(t, i) for t, i in plan.jobs() if episode_name(t, i) not in done]
+    return [job for job in plan.jobs() if job.file not in done]
+
+
+def kept(plan: DemoPlan, folder: Path) -> list[DemoJob]:
+    """The episodes the per-task files hold, in plan order: every finished one, or only successes, or the
+    first `keep_per_group` successes of each (task, variation)."""
+    import h5py
+
+    out, count = [], {}
+    for job in plan.jobs():
+        path = folder / EPISODES_DIR / job.file
+        if not path.exists():
+            continue
+        with h5py.File(path, "r") as f:
+            success = bool(f["demo"].attrs["success"])
+        if plan.keep_per_group is not None:
+            if not success or count.get(job.group, 0) >= plan.keep_per_group:
+                continue
+            count[job.group] = count.get(job.group, 0) + 1
+        elif not plan.keep_failures and not success:
+            continue
+        out.append(job)
+    return out
+
+
+def next_wave(plan: DemoPlan, folder: Path) -> list[DemoJob]:
+    """The episodes to run now: all that are not done, or, with `keep_per_group`, for each group short of
+    successes as many of its next listed episodes as it still lacks (so the kept ones do not depend on the
+    order episodes finish in)."""
+    todo = prepare(plan, folder)
+    if plan.keep_per_group is None:
+        return todo
+    have: dict[tuple[int, str | None], int] = {}
+    for job in kept(plan, folder):
+        have[job.group] = have.get(job.group, 0) + 1
+    pending_before = {job.file for job in todo}
+    wave, taken = [], {}
+    for job in plan.jobs():
+        if job.file not in pending_before:
+            continue
+        short = plan.keep_per_group - have.get(job.group, 0)
+        if taken.get(job.group, 0) < short:
+            wave.append(job)
+            taken[job.group] = taken.get(job.group, 0) + 1
+    return wave
 
 
 def collect(plan: DemoPlan, folder: Path, *, workers: int = 1, stream=sys.stderr) -> list[Path]:
-    """Collect every episode of the plan not yet in `folder`, then write the per-task files."""
+    """Collect every episode of the plan not yet in `folder` (in waves, with `keep_per_group`), then write
+    the per-task files."""
     from evabench.run import Progress
 
-    todo = prepare(plan, folder)
+    todo = next_wave(plan, folder)
     total = len(plan.jobs())
-    progress = Progress(total, stream=stream, already=total - len(todo))
+    done = total - len(prepare(plan, folder))
+    progress = Progress(total, stream=stream, already=done)
     phase = "dagger" if plan.learner else "demos"
-    stream.write(f"{plan.suite}: {total} episodes, {total - len(todo)} already in {folder}\n")
-    if workers <= 1:
-        collector = Collector(plan)
-        try:
-            for task, init in todo:
-                record = collector.collect(task, init, folder)
-                progress.update({"phase": phase, "success": record["success"]})
-        finally:
-            collector.close()
-    elif todo:
-        import multiprocessing
-
-        context = multiprocessing.get_context("spawn")
-        plan_json = json.dumps(plan.to_json())
-        with ProcessPoolExecutor(workers, mp_context=context, initializer=_init_worker, initargs=(plan_json,)) as pool:
-            pending: set[Future] = {pool.submit(_collect, t, i, str(folder)) for t, i in todo}
-            while pending:
-                finished, pending = wait(pending, return_when=FIRST_COMPLETED)
-                for future in finished:
-                    record = future.result()
+    stream.write(f"{plan.suite}: {total} episodes planned, {done} already in {folder}\n")
+    ran = False
+    collector, pool = None, None
+    try:
+        while todo:
+            ran = True
+            if workers <= 1:
+                collector = collector or Collector(plan)
+                for job in todo:
+                    record = collector.collect(job, folder)
                     progress.update({"phase": phase, "success": record["success"]})
-    if todo:
+            else:
+                if pool is None:
+                    import multiprocessing
+
+                    context = multiprocessing.get_context("spawn")
+                    plan_json = json.dumps(plan.to_json())
+                    pool = ProcessPoolExecutor(workers, mp_context=context, initializer=_init_worker,
+                                               initargs=(plan_json,))  # fmt: skip
+                pending: set[Future] = {pool.submit(_collect, job, str(folder)) for job in todo}
+                while pending:
+                    finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+                    for future in finished:
+                        record = future.result()
+                        progress.update({"phase": phase, "success": record["success"]})
+            todo = next_wave(plan, folder)
+    finally:
+        if collector is not None:
+            collector.close()
+        if pool is not None:
+            pool.shutdown()
+    if ran:
         progress.finish()
     return merge(plan, folder)
 
@@ -351,17 +500,17 @@ def merge(plan: DemoPlan, folder: Path) -> list[Path]:
     from evabench import suites
 
     written = []
-    for task in plan.tasks:
+    chosen = kept(plan, folder)
+    groups = list(dict.fromkeys(job.group for job in plan.jobs()))
+    for task, variation in groups:
         info = suites.task_info(plan.suite, task)
-        path = folder / f"{info.name}_demo.hdf5"
+        path = folder / (f"{info.name}_demo.hdf5" if variation is None else f"{info.name}_{variation}_demo.hdf5")
         partial = path.with_suffix(".partial")
         with h5py.File(partial, "w") as out:
             data = out.create_group("data")
             count, samples = 0, 0
-            for init in plan.inits:
-                with h5py.File(folder / EPISODES_DIR / episode_name(task, init), "r") as f:
-                    if not plan.keep_failures and not f["demo"].attrs["success"]:
-                        continue
+            for job in (j for j in chosen if j.group == (task, variation)):
+                with h5py.File(folder / EPISODES_DIR / job.file, "r") as f:
                     f.copy(f["demo"], data, name=f"demo_{count}")
                     samples += int(f["demo"].attrs["num_samples"])
                     count += 1
@@ -410,10 +559,13 @@ def parse_range(text: str, what: str) -> tuple[int, ...]:
 def register(subparsers) -> None:
     """Add `demos` to the `evabench` command's subparsers."""
     p = subparsers.add_parser("demos", help="record oracle demonstrations (or a DAgger round) as HDF5")
-    p.add_argument("--suite", required=True)
+    p.add_argument("--plan", type=Path, metavar="FOLDER",
+                   help="collect the plan in FOLDER/demos.json (e.g. written by adversarial-data) into FOLDER; "
+                        "only --workers applies")  # fmt: skip
+    p.add_argument("--suite")
     p.add_argument("--tasks", default="all", help="task indices, e.g. 0-9 or 0,3 (default: all)")
     p.add_argument("--inits", default="10-49", help="init-state indices (default: 10-49)")
-    p.add_argument("--out", type=Path, required=True, help="folder for the files (resumes what is there)")
+    p.add_argument("--out", type=Path, help="folder for the files (resumes what is there)")
     p.add_argument("--cameras", default="agentview,wrist")
     p.add_argument("--size", type=int, default=128, help="image height and width (default: 128)")
     p.add_argument("--max-steps", type=int, help="step limit (default: the suite's)")
@@ -441,6 +593,10 @@ def parse_cameras(text: str) -> tuple[str, ...]:
 def cmd_demos(args) -> int:
     from evabench import suites
 
+    if args.plan is not None:
+        return collect_plan(args.plan, args.workers)
+    if args.suite is None or args.out is None:
+        raise UserError("demos: give --suite and --out, or --plan FOLDER")
     suites.require_known(args.suite)
     count = len(suites.suite_tasks(args.suite))
     tasks = tuple(range(count)) if args.tasks == "all" else parse_range(args.tasks, "--tasks")
@@ -480,13 +636,56 @@ def cmd_demos(args) -> int:
     return 0
 
 
+def collect_plan(folder: Path, workers: int) -> int:
+    """`evabench demos --plan FOLDER`: collect the plan written there, then say what each group kept."""
+    path = folder / PLAN_FILE
+    try:
+        plan = plan_from_json(json.loads(path.read_text()))
+    except FileNotFoundError:
+        raise UserError(f"{path}: no plan there (write one with evabench adversarial-data)") from None
+    except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
+        raise UserError(f"{path}: not a demonstration plan ({exc})") from None
+    if workers < 1:
+        raise UserError("--workers must be at least 1")
+    began = time.perf_counter()
+    written = collect(plan, folder, workers=workers)
+    for line in group_report(plan, folder):
+        print(line)
+    print(f"{len(written)} task files under {folder}; this call took {time.perf_counter() - began:.0f} s")
+    return 0
+
+
+def group_report(plan: DemoPlan, folder: Path) -> list[str]:
+    """Per (task, variation): episodes listed, run, succeeded and kept."""
+    import h5py
+
+    stats: dict[tuple[int, str | None], list[int]] = {}
+    for job in plan.jobs():
+        entry = stats.setdefault(job.group, [0, 0, 0, 0])
+        entry[0] += 1
+        path = folder / EPISODES_DIR / job.file
+        if path.exists():
+            entry[1] += 1
+            with h5py.File(path, "r") as f:
+                entry[2] += int(bool(f["demo"].attrs["success"]))
+    for job in kept(plan, folder):
+        stats[job.group][3] += 1
+    return [
+        f"task {task} {variation or 'clean'}: {listed} listed, {ran} run, {ok} succeeded, {keep} kept"
+        for (task, variation), (listed, ran, ok, keep) in stats.items()
+    ]
+
+
 def summarize(folder: Path, plan: DemoPlan) -> tuple[int, int]:
-    """How many of the plan's episodes succeeded, and their steps, from the episode files."""
+    """How many of the plan's episodes that ran succeeded, and their steps, from the episode files."""
     import h5py
 
     succeeded = steps = 0
-    for task, init in plan.jobs():
-        with h5py.File(folder / EPISODES_DIR / episode_name(task, init), "r") as f:
+    for job in plan.jobs():
+        path = folder / EPISODES_DIR / job.file
+        if not path.exists():  # with keep_per_group, listed episodes a group did not need never run
+            continue
+        with h5py.File(path, "r") as f:
             succeeded += int(bool(f["demo"].attrs["success"]))
             steps += int(f["demo"].attrs["num_samples"])
     return succeeded, steps
