@@ -85,6 +85,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--submission", type=Path, help="the submission (default: the one the run names)")
     p.set_defaults(handler=cmd_verify)
 
+    p = sub.add_parser(
+        "feasibility", help="re-run the oracle on each failed Best episode of a run: feasible or infeasible"
+    )
+    p.add_argument("run", type=Path, metavar="RUN", help="a finished run folder")
+    p.add_argument("--oracle", type=Path, default=Path("submissions/oracle"), help="default: submissions/oracle")
+    p.add_argument("--workers", type=int, default=1)
+    p.add_argument("--spec", type=Path, help="the spec file (default: the one the run names)")
+    p.add_argument("--quiet", action="store_true", help="no live progress line")
+    p.set_defaults(handler=cmd_feasibility)
+
     p = sub.add_parser("compare", help="the episodes two runs of a spec share: same actions, or which differ")
     p.add_argument("run_a", type=Path, metavar="RUN_A", help="a run folder")
     p.add_argument("run_b", type=Path, metavar="RUN_B", help="another run of the same spec (finished or not)")
@@ -150,6 +160,25 @@ def cmd_verify(args: argparse.Namespace) -> int:
     report = verify_run(args.run, args.sample, args.seed, args.spec, args.submission)
     print_report(report, args.run)
     return 0 if report.ok else 1
+
+
+def cmd_feasibility(args: argparse.Namespace) -> int:
+    from evabench.feasibility import LABELS_FILE, label_run, table
+    from evabench.verify import manifest_path, parse_json, read_run_file
+
+    if args.workers < 1:
+        raise UserError("--workers must be at least 1")
+    manifest = parse_json(read_run_file(args.run, "run.json"), str(args.run / "run.json"))
+    if not isinstance(manifest, dict):
+        raise UserError(f"{args.run / 'run.json'}: not a run manifest (expected a JSON object)")
+    use_backend_of(args.spec or manifest_path(args.run, manifest, "spec_path"))
+    summary = label_run(
+        args.run, args.oracle, workers=args.workers, spec_path=args.spec, progress=not args.quiet, argv=sys.argv
+    )
+    print(table(summary))
+    labels = summary["feasibility"]["labels"]
+    print(f"wrote {args.run / LABELS_FILE} ({labels} labels) and its section of {args.run / 'summary.json'}")
+    return 0
 
 
 def cmd_compare(args: argparse.Namespace) -> int:

@@ -46,8 +46,9 @@ def downsample(points: np.ndarray, n: int = TRAJECTORY_POINTS) -> list[list[floa
     return np.round(points[idx], 4).tolist()
 
 
-def seal(record: dict[str, Any]) -> dict[str, Any]:
-    record = {"schema": RECORD_SCHEMA, **record}
+def seal(record: dict[str, Any], schema: str = RECORD_SCHEMA) -> dict[str, Any]:
+    """The record with its schema version and a digest over both (an episode record unless `schema` says otherwise)."""
+    record = {"schema": schema, **record}
     record["digest"] = digest(record)
     return record
 
@@ -131,7 +132,12 @@ def check_schema(document: dict[str, Any], schema_file: str, expected: str, wher
 
 
 def check_record(record: dict[str, Any], where: str) -> None:
-    check_schema(record, "episode.schema.json", RECORD_SCHEMA, where)
+    check_sealed(record, "episode.schema.json", RECORD_SCHEMA, where)
+
+
+def check_sealed(record: dict[str, Any], schema_file: str, expected: str, where: str) -> None:
+    """Reject a sealed line (see `seal`) of another schema, one that does not validate, or one edited since."""
+    check_schema(record, schema_file, expected, where)
     if digest(record) != record["digest"]:
         raise RecordError(f"{where}: content does not match its digest (the record was edited)")
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -78,8 +79,14 @@ def _diff(a: Any, b: Any, path: str = "") -> list[str]:
     return [] if a == b else [path or "(whole)"]
 
 
-def read_for_resume(path: Path) -> tuple[dict[str, dict[str, Any]], int]:
-    """Records on disk by key, after dropping a torn last line; returns (records, lines dropped)."""
+def read_for_resume(
+    path: Path, check: Callable[[dict[str, Any], str], None] = rec.check_record, what: str = "episode"
+) -> tuple[dict[str, dict[str, Any]], int]:
+    """Records on disk by key, after dropping a torn last line; returns (records, lines dropped).
+
+    Each line must pass `check` (schema and digest; episode records by default, or another sealed
+    file's lines, such as feasibility labels), and no `what` may be recorded twice.
+    """
     if not path.exists():
         return {}, 0
     data = path.read_bytes()
@@ -100,10 +107,10 @@ def read_for_resume(path: Path) -> tuple[dict[str, dict[str, Any]], int]:
         except json.JSONDecodeError:
             raise UserError(f"{where}: not a JSON record (the file was damaged or edited)") from None
         try:
-            rec.check_record(record, where)
+            check(record, where)
         except rec.RecordError as exc:
             raise UserError(str(exc)) from None
         if record["key"] in records:
-            raise UserError(f"{where}: episode {record['key']} is recorded twice")
+            raise UserError(f"{where}: {what} {record['key']} is recorded twice")
         records[record["key"]] = record
     return records, dropped

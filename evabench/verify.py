@@ -3,7 +3,8 @@
 Two kinds of check. Integrity, over everything: each record's schema and
 digest, the summary's schema, its digest over all records, its spec hash
 against the spec file, and its aggregates and search logs recomputed from the
-records (the drivers replay the records, so the CMA-ES logs are rebuilt too).
+records (the drivers replay the records, so the CMA-ES logs are rebuilt too),
+and the feasibility labels where the run has them (feasibility.check_labels).
 Reproduction, on a sample: N recorded episodes, drawn deterministically from
 every phase, are run again from their records alone and compared: success,
 steps, the action-sequence hash and the end-effector path. For a policy that
@@ -125,7 +126,7 @@ def _check_manifest(run: Path, manifest: Any) -> None:
         raise UserError(f"{run / 'run.json'}: only: must be a selection text or null (got {clip(manifest['only'])})")
 
 
-def _manifest_path(run: Path, manifest: dict[str, Any], key: str) -> Path:
+def manifest_path(run: Path, manifest: dict[str, Any], key: str) -> Path:
     value = manifest.get(key)
     if not isinstance(value, str) or not value:
         raise UserError(f"{run / 'run.json'}: {key}: must be a path (got {clip(value)}); name it with --{key[:-5]}")
@@ -133,6 +134,7 @@ def _manifest_path(run: Path, manifest: dict[str, Any], key: str) -> Path:
 
 
 def check_integrity(run: Path, spec, submission, summary, manifest, records) -> list[str]:
+    from evabench.feasibility import check_labels
     from evabench.run import Campaign, Selection
     from evabench.summary import records_digest, summarize
 
@@ -162,7 +164,7 @@ def check_integrity(run: Path, spec, submission, summary, manifest, records) -> 
     for section in ("suites", "searches"):
         if again[section] != summary[section]:
             problems.append(f"summary.json: '{section}' does not follow from the episodes (the summary was edited)")
-    return problems
+    return problems + check_labels(run, summary, records)
 
 
 def version_warnings(summary) -> list[str]:
@@ -215,8 +217,8 @@ def verify_run(
     summary, manifest, records, problems = load_run(run)
     _check_manifest(run, manifest)
     report = VerifyReport(problems=problems)
-    spec_path = spec_path or _manifest_path(run, manifest, "spec_path")
-    submission_path = submission_path or _manifest_path(run, manifest, "submission_path")
+    spec_path = spec_path or manifest_path(run, manifest, "spec_path")
+    submission_path = submission_path or manifest_path(run, manifest, "submission_path")
     spec = load_spec(spec_path)
     submission = load_submission(submission_path)
     report.problems += check_integrity(run, spec, submission, summary, manifest, records)

@@ -1,0 +1,342 @@
+"""`evabench feasibility RUN`: did each failure the search found leave the task possible?
+
+The privileged oracle re-runs every failed Best episode of a finished run at that
+episode's exact configuration, rebuilt from its record (`work.job_from`), and
+labels the failure *feasible* (the oracle succeeds there: the variation beat the
+policy, not the task), *infeasible* (the oracle fails too) or *errored* (the
+policy's episode errored, so there is no behaviour to judge and it is not re-run;
+or the oracle's re-run errored). The labels go into the run folder as
+`feasibility.jsonl`, one sealed line per failure (schema
+`feasibility.schema.json`, a digest as episode records have), appended and
+fsynced as each finishes, so a killed command continues where it stopped; then
+summary.json gets a `feasibility` section: per suite and variation the Best
+failure rate counting only feasible failures, with its Wilson interval, and the
+counts. `check_labels` is what `evabench verify` and the leaderboard build run
+on that file and section.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import hashlib
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+from evabench import __version__
+from evabench import records as rec
+from evabench.errors import UserError
+
+LABELS_FILE = "feasibility.jsonl"
+LABEL_SCHEMA = "evabench.feasibility/1"
+FEASIBLE, INFEASIBLE, ERRORED = "feasible", "infeasible", "errored"
+DEFAULT_ORACLE = Path("submissions/oracle")
+
+
+def best_failures(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The failed Best-phase episodes of a run, in key order: what gets labelled."""
+    return sorted((r for r in records if r["phase"] == "best" and not r["success"]), key=lambda r: r["key"])
+
+
+def oracle_identity(submission) -> dict[str, str]:
+    """The oracle's name and a digest of what decides its behaviour (entry, kwargs, weights, cameras)."""
+    from evabench.resume import submission_fingerprint
+
+    fingerprint = rec.canonical_json(submission_fingerprint(submission))
+    return {"name": submission.name, "sha256": hashlib.sha256(fingerprint.encode()).hexdigest()}
+
+
+def label(record: dict[str, Any], oracle: dict[str, str], outcome=None) -> dict[str, Any]:
+    """The sealed label of one failed Best episode; `outcome` is the oracle's re-run (None: not re-run)."""
+    line = {
+        "key": record["key"],
+        "episode_digest": record["digest"],
+        "suite": record["suite"],
+        "task": record["task"],
+        "init": record["init"],
+        "variation": record["variation"],
+        "label": ERRORED,
+        "rerun": outcome is not None,
+        "oracle": oracle,
+        "success": None,
+        "error": f"the policy's episode errored: {record['error']}",
+        "steps": 0,
+        "actions_sha256": None,
+        "wall_seconds": 0.0,
+    }
+    if outcome is not None:
+        line.update(
+            label=ERRORED if outcome.error else FEASIBLE if outcome.success else INFEASIBLE,
+            success=bool(outcome.success),
+            error=outcome.error,
+            steps=outcome.steps,
+            actions_sha256=rec.actions_sha256(outcome.actions),
+            wall_seconds=round(outcome.wall_seconds, 3),
+        )
+    return rec.seal(line, LABEL_SCHEMA)
+
+
+def check_label(line: dict[str, Any], where: str) -> None:
+    rec.check_sealed(line, "feasibility.schema.json", LABEL_SCHEMA, where)
+
+
+def section(records: list[dict[str, Any]], labels: list[dict[str, Any]], oracle: dict[str, str],
+            provenance: dict[str, Any]) -> dict[str, Any]:  # fmt: skip
+    """summary.json's `feasibility`: per suite and variation, Best episodes, failures by label, and the
+    failure rate counting feasible failures only (Wilson 95% interval, as `records.rate`)."""
+    by_key = {line["key"]: line for line in labels}
+    suites: dict[str, dict[str, dict[str, Any]]] = {}
+    for r in records:
+        if r["phase"] != "best":
+            continue
+        entry = suites.setdefault(r["suite"], {}).setdefault(
+            r["variation"], {"episodes": 0, "failed": 0, FEASIBLE: 0, INFEASIBLE: 0, ERRORED: 0}
+        )
+        entry["episodes"] += 1
+        if not r["success"]:
+            entry["failed"] += 1
+            entry[by_key[r["key"]]["label"]] += 1
+    for kinds in suites.values():
+        for entry in kinds.values():
+            n, feasible = entry["episodes"], entry[FEASIBLE]
+            entry["failure_rate"] = feasible / n if n else None
+            entry["ci95"] = list(rec.wilson(feasible, n))
+    return {
+        "oracle": oracle,
+        "labels": len(labels),
+        "labels_sha256": labels_digest(labels),
+        "suites": suites,
+        "provenance": provenance,
+    }
+
+
+def labels_digest(labels: list[dict[str, Any]]) -> str:
+    """A digest over all label digests, in key order (as summary.records_digest is over records)."""
+    joined = "\n".join(line["digest"] for line in sorted(labels, key=lambda line: line["key"]))
+    return hashlib.sha256(joined.encode()).hexdigest()
+
+
+def read_labels(path: Path) -> tuple[list[dict[str, Any]], list[str]]:
+    """The labels in a feasibility.jsonl, and a problem for each line that is not a valid, unedited label."""
+    labels, problems = [], []
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        return [], [f"{LABELS_FILE}: cannot read: {exc}"]
+    seen = set()
+    for number, raw in enumerate(text.splitlines(), start=1):
+        where = f"{LABELS_FILE}:{number}"
+        try:
+            line = json.loads(raw)
+            check_label(line, where)
+        except json.JSONDecodeError as exc:
+            problems.append(f"{where}: not a JSON line (column {exc.colno})")
+            continue
+        except rec.RecordError as exc:
+            problems.append(str(exc))
+            continue
+        except RecursionError:
+            problems.append(f"{where}: nested too deeply")
+            continue
+        if line["key"] in seen:
+            problems.append(f"{where}: episode {line['key']} is labelled twice")
+            continue
+        seen.add(line["key"])
+        labels.append(line)
+    return labels, problems
+
+
+def label_problems(line: dict[str, Any], by_key: dict[str, dict[str, Any]], where: str) -> list[str]:
+    """Why a (valid, sealed) label does not belong to this run's records, or contradicts its own outcome."""
+    record = by_key.get(line["key"])
+    if record is None or record["phase"] != "best" or record["success"]:
+        return [f"{where}: {line['key']} is not a failed Best episode of this run"]
+    if line["episode_digest"] != record["digest"]:
+        return [f"{where}: labels another record of {line['key']} than episodes.jsonl holds (episode digest differs)"]
+    if line["rerun"] == bool(record["error"]):
+        return [f"{where}: {line['key']}: an episode is re-run exactly when the policy's own did not error"]
+    expected = ERRORED if not line["rerun"] or line["error"] else FEASIBLE if line["success"] else INFEASIBLE
+    if line["label"] != expected:
+        return [f"{where}: {line['key']}: label '{line['label']}' does not follow from the oracle's outcome"]
+    return []
+
+
+def check_labels(run: Path, summary: dict[str, Any], records: list[dict[str, Any]]) -> list[str]:
+    """Integrity of a run's feasibility labels: every line sealed and unedited, one per failed Best episode
+    and bound to its record's digest, each label following from the oracle's outcome, and summary.json's
+    `feasibility` section following from them. A run with neither file nor section has nothing to check."""
+    path = run / LABELS_FILE
+    recorded = summary.get("feasibility")
+    if not path.exists():
+        return [f"summary.json: has a 'feasibility' section but {LABELS_FILE} is missing"] if recorded else []
+    labels, problems = read_labels(path)
+    by_key = {r["key"]: r for r in records}
+    for number, line in enumerate(labels, start=1):
+        problems += label_problems(line, by_key, f"{LABELS_FILE}:{number}")
+    missing = sorted({r["key"] for r in best_failures(records)} - {line["key"] for line in labels})
+    if recorded is None:
+        return [*problems, f"{LABELS_FILE}: labelling not finished (summary.json has no 'feasibility' section): "
+                           "run evabench feasibility on the run again"]  # fmt: skip
+    if missing:
+        problems.append(f"{LABELS_FILE}: {len(missing)} failed Best episodes unlabelled (first: {missing[0]})")
+    if problems:
+        return problems
+    oracles = {json.dumps(line["oracle"], sort_keys=True) for line in labels}
+    if len(oracles) > 1:
+        problems.append(f"{LABELS_FILE}: labelled by more than one oracle")
+    again = section(records, labels, recorded["oracle"], recorded["provenance"])
+    if labels and recorded["oracle"] != labels[0]["oracle"]:
+        problems.append("summary.json: feasibility.oracle is not the oracle that labelled the episodes")
+    for key in ("labels", "labels_sha256"):
+        if again[key] != recorded[key]:
+            problems.append(
+                f"summary.json: feasibility.{key} does not match {LABELS_FILE} (labels added, removed or edited)"
+            )
+    if again["suites"] != recorded["suites"]:
+        problems.append(f"summary.json: feasibility.suites does not follow from {LABELS_FILE} (the summary was edited)")
+    return problems
+
+
+def _resumed(path: Path, failures: dict[str, dict[str, Any]], oracle: dict[str, str]) -> dict[str, dict[str, Any]]:
+    """The labels already on disk (a torn last line dropped), each checked against this run and this oracle."""
+    from evabench.resume import read_for_resume
+
+    done, _ = read_for_resume(path, check_label, "label")
+    for number, line in enumerate(done.values(), start=1):
+        problems = label_problems(line, failures, f"{path}:{number}")
+        if problems:
+            raise UserError(f"{problems[0]}; remove {path} to label the run afresh")
+        if line["oracle"] != oracle:
+            raise UserError(
+                f"{path}: labelled by oracle {line['oracle']['name']} ({line['oracle']['sha256'][:12]}), not by "
+                f"{oracle['name']} ({oracle['sha256'][:12]}) as now; remove {path} to label the run afresh"
+            )
+    return done
+
+
+def label_run(
+    run: Path,
+    oracle_path: Path = DEFAULT_ORACLE,
+    *,
+    workers: int = 1,
+    spec_path: Path | None = None,
+    progress: bool = False,
+    argv: list[str] | None = None,
+) -> dict[str, Any]:
+    """Label every failed Best episode of the finished run in `run`; returns its summary, with the new
+    `feasibility` section (also written into its summary.json). Labels already in its feasibility.jsonl
+    are kept, not run again."""
+    from evabench.spec import load_spec
+    from evabench.submission import load_submission
+    from evabench.summary import code_version, records_digest
+    from evabench.verify import load_run, manifest_path
+    from evabench.work import WorkerConfig, job_from
+
+    started = dt.datetime.now(dt.UTC)
+    summary, manifest, records, problems = load_run(run)
+    if problems:
+        raise UserError(f"{run}: {problems[0]}: label only a run that verifies")
+    spec = load_spec(spec_path or manifest_path(run, manifest, "spec_path"))
+    if summary["records_sha256"] != records_digest(records) or summary["spec"]["hash"] != spec.hash:
+        raise UserError(f"{run}: summary.json does not match its episodes or its spec; check it with evabench verify")
+    oracle_submission = load_submission(oracle_path)
+    oracle = oracle_identity(oracle_submission)
+    failures = {r["key"]: r for r in best_failures(records)}
+    path = run / LABELS_FILE
+    done = _resumed(path, failures, oracle)
+    todo = [r for key, r in failures.items() if key not in done]
+    if progress:
+        print(f"{run}: {len(failures)} failed Best episodes, {len(done)} labelled already; oracle {oracle['name']}")
+    writer = rec.RecordWriter(path)
+    labels = list(done.values())
+    shown = _Progress(len(todo)) if progress else None
+
+    def write(line: dict[str, Any]) -> None:
+        try:
+            writer.write(line)
+        except OSError as exc:
+            raise UserError(f"cannot write {path}: {exc.strerror or exc}; the labels so far are kept") from None
+        labels.append(line)
+        if shown:
+            shown.update(line)
+
+    try:
+        try:
+            for r in todo:  # the policy's episode errored: nothing to judge, nothing to re-run
+                if r["error"]:
+                    write(label(r, oracle))
+            jobs = [job_from(r, spec) for r in todo if not r["error"]]
+            config = WorkerConfig(spec_path=spec.source, submission_path=oracle_submission.folder)
+            _rerun(jobs, failures, config, workers, oracle, write)
+        finally:
+            writer.close()
+            if shown:
+                shown.status.end()
+    except KeyboardInterrupt:
+        raise UserError(f"interrupted; {path} keeps every finished label: run the command again to continue") from None
+    rec.write_sorted(path, labels)
+    provenance = {
+        "evabench": __version__,
+        "git": code_version(),
+        "mujoco_gl": os.environ.get("MUJOCO_GL"),
+        "executor": {"kind": "local", "workers": workers},
+        "command": argv or [],
+        "started": started.isoformat(timespec="seconds"),
+        "finished": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
+    }
+    summary["feasibility"] = section(records, labels, oracle, provenance)
+    tmp = run / "summary.json.tmp"
+    tmp.write_text(json.dumps(summary, indent=1, sort_keys=True) + "\n")
+    os.replace(tmp, run / "summary.json")
+    return summary
+
+
+def _rerun(jobs, failures, config, workers: int, oracle: dict[str, str], write) -> None:
+    """The oracle's episodes, on the local executor's workers; `write` gets each label as it finishes."""
+    from evabench.executors import make_executor
+
+    if not jobs:
+        return
+    pool = make_executor("local", config, min(workers, len(jobs)))
+    try:
+        for job in jobs:
+            pool.submit(job)
+        for _ in jobs:
+            job, outcome = pool.next_completed()
+            write(label(failures[job.key], oracle, outcome))
+    finally:
+        pool.close()
+
+
+class _Progress:
+    """The labelling's status line: labels done of those to do, and the count of each label."""
+
+    def __init__(self, total: int):
+        from evabench.run import StatusLine
+
+        self.status = StatusLine()
+        self.total = total
+        self.counts = {FEASIBLE: 0, INFEASIBLE: 0, ERRORED: 0}
+
+    def update(self, line: dict[str, Any]) -> None:
+        self.counts[line["label"]] += 1
+        done = sum(self.counts.values())
+        self.status.show(f"[{done}/{self.total}] " + ", ".join(f"{k} {n}" for k, n in self.counts.items()))
+
+
+def table(summary: dict[str, Any]) -> str:
+    """Per suite and variation: Best failure rate, the same counting feasible failures only, and the labels."""
+
+    def cell(rate: float | None, ci: list[float]) -> str:
+        return "-" if rate is None else f"{100 * rate:5.1f}% [{100 * ci[0]:3.0f}-{100 * ci[1]:3.0f}]"
+
+    lines = [f"{'suite':16s} {'variation':13s} {'Best':>18s} {'Best, feasible only':>20s}  failed (feasible, "
+             "infeasible, errored)"]  # fmt: skip
+    for suite, kinds in summary["feasibility"]["suites"].items():
+        for kind, e in kinds.items():
+            best = summary["suites"][suite]["variations"][kind]["best"]
+            counts = f"{e['failed']} ({e[FEASIBLE]}, {e[INFEASIBLE]}, {e[ERRORED]})"
+            lines.append(f"{suite:16s} {kind:13s} {cell(best['failure_rate'], best['ci95']):>18s} "
+                         f"{cell(e['failure_rate'], e['ci95']):>20s}  {counts}")  # fmt: skip
+    return "\n".join(lines)
