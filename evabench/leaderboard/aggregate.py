@@ -208,6 +208,27 @@ def task_rows(frame: pd.DataFrame) -> list[dict[str, Any]]:
     return [rows[k] for k in sorted(rows, key=lambda k: (_suite_order(k[0]), k[1]))]
 
 
+def feasibility_rows(summary: dict[str, Any], cells: dict[CellKey, Cell]) -> list[dict[str, Any]]:
+    """Per suite and variation of a result labelled by `evabench feasibility`: its Best cell (from the
+    records, as in the main table) beside the Best failure rate counting feasible failures only, and the
+    labels' counts. From summary.json's `feasibility` section, which the build accepts only if it follows
+    from feasibility.jsonl (`evabench.feasibility.check_labels`). No labels: no rows."""
+    order = [c for c, _ in CONDITIONS]
+    rows = []
+    suites = summary.get("feasibility", {}).get("suites", {})
+    for suite in sorted(suites, key=_suite_order):
+        for kind in sorted(suites[suite], key=lambda k: (order.index(k) if k in order else len(order), k)):
+            e = suites[suite][kind]
+            rows.append({
+                "suite": suite,
+                "variation": kind,
+                "best": cells.get((kind, suite, "best")),
+                "feasible_only": Cell(e["failure_rate"], e["feasible"], e["episodes"], tuple(e["ci95"])),
+                **{k: e[k] for k in ("failed", "feasible", "infeasible", "errored")},
+            })  # fmt: skip
+    return rows
+
+
 def _suite_order(suite: str) -> tuple[int, str]:
     return (STANDARD_SUITES.index(suite), "") if suite in STANDARD_SUITES else (len(STANDARD_SUITES), suite)
 

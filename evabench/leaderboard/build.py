@@ -16,6 +16,7 @@ from typing import Any
 
 import evabench
 from evabench.errors import UserError
+from evabench.feasibility import LABELS_FILE
 from evabench.leaderboard import aggregate as agg
 from evabench.leaderboard import pages, plots
 from evabench.leaderboard.reported import ReportedTable, load_reported
@@ -250,6 +251,10 @@ def policy_files(result: Result, block: agg.Block, columns: list[str], common: d
         (f"{root}{data}/episodes.jsonl", "episode records (JSON lines, as submitted and verified)"),
         (f"{root}{data}/episodes.csv", "episodes (CSV, one row per episode)"),
     ]
+    feasibility = agg.feasibility_rows(summary, block.cells)
+    if feasibility:
+        files[f"{data}/{LABELS_FILE}"] = (result.folder / LABELS_FILE).read_bytes()
+        downloads.append((f"{root}{data}/{LABELS_FILE}", "feasibility labels (JSON lines, as submitted and verified)"))
     tasks = agg.task_rows(frame)
     for row in tasks:
         row["instruction"] = _instruction(row["suite"], row["task"])
@@ -291,6 +296,7 @@ def policy_files(result: Result, block: agg.Block, columns: list[str], common: d
         "scale_plots": scale_plots,
         "eef_plots": eef_plots,
         "frames": frames,
+        "feasibility": feasibility,
         "worst": agg.worst_configurations(summary, spec),
         "downloads": downloads,
     }

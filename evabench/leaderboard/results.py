@@ -25,6 +25,10 @@ every check passes:
 - `evabench.verify.check_integrity`: the summary's spec hash, its digest over
   all records, its episode count, and its aggregates and search logs rebuilt
   from the records;
+- where the run was labelled by `evabench feasibility`, its `feasibility.jsonl`
+  (optional) passes `evabench.feasibility.check_labels` (part of
+  `check_integrity`): every label sealed and unedited, one per failed Best
+  episode, and the summary's `feasibility` section following from them;
 - the frames the summary lists (`frames/*.png`, filmed after the run) are in
   the folder, are PNG files, and belong to recorded episodes. Frames are
   illustrations: no digest covers them.
@@ -50,11 +54,14 @@ from pathlib import Path
 from typing import Any
 
 from evabench.errors import SpecError, UserError
+from evabench.feasibility import LABELS_FILE
 from evabench.spec import Spec, load_spec
 from evabench.submission import FILE_NAME, Submission, from_mapping
 from evabench.validation import load_document, load_schema
 
 RUN_FILES = ("summary.json", "episodes.jsonl", "run.json")
+OPTIONAL_RUN_FILES = (LABELS_FILE,)
+"""Copied with a run where it has them."""
 RESULT_FILES = (*RUN_FILES, FILE_NAME)
 REPORTED_FOLDER = "reported"
 FRAMES_FOLDER = "frames"
@@ -374,7 +381,8 @@ def check_filable(run: Path, partial: bool = False) -> Coverage:
 
 
 def add_result(run: Path, submission: Path, results: Path, *, partial: bool = False) -> Path:
-    """Copy a finished run (with its frames) and its submission.yaml into `results/<spec name>/<name>/`.
+    """Copy a finished run (with its frames and feasibility labels) and its submission.yaml into
+    `results/<spec name>/<name>/`.
 
     A result already there is replaced. A run of no episodes is refused, and so is
     a partial run (one restricted with `--only` to less than the spec's plan)
@@ -397,6 +405,11 @@ def add_result(run: Path, submission: Path, results: Path, *, partial: bool = Fa
     target.mkdir(parents=True, exist_ok=True)
     for name in RUN_FILES:
         shutil.copyfile(run / name, target / name)
+    for name in OPTIONAL_RUN_FILES:  # a replaced result keeps none of its old labels
+        if (run / name).is_file():
+            shutil.copyfile(run / name, target / name)
+        else:
+            (target / name).unlink(missing_ok=True)
     shutil.rmtree(target / FRAMES_FOLDER, ignore_errors=True)  # a replaced result keeps none of its old frames
     if (run / FRAMES_FOLDER).is_dir():
         shutil.copytree(run / FRAMES_FOLDER, target / FRAMES_FOLDER)
