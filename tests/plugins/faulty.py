@@ -123,3 +123,21 @@ class DyingPolicy(GoodPolicy):
             Path(self.marker).write_text("died once")
             os._exit(3)
         return super().act(observation)
+
+
+class StillPolicy(GoodPolicy):
+    """Holds the arm still with the gripper open, so every episode fails; its episodes named in `error_in`
+    (run keys) end as errors instead."""
+
+    def __init__(self, error_in: tuple[str, ...] = ()):
+        super().__init__()
+        self.error_in = frozenset(error_in)
+        self.episode = ""
+
+    def reset(self, task):
+        self.episode = task.episode
+
+    def act(self, observation):
+        if self.episode in self.error_in:
+            raise RuntimeError(f"told to fail in {self.episode}")
+        return np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0])
