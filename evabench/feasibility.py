@@ -280,6 +280,7 @@ def label_run(
         "evabench": __version__,
         "git": code_version(),
         "mujoco_gl": os.environ.get("MUJOCO_GL"),
+        "oracle_path": str(oracle_submission.folder),
         "executor": {"kind": "local", "workers": workers},
         "command": argv or [],
         "started": started.isoformat(timespec="seconds"),
@@ -290,6 +291,45 @@ def label_run(
     tmp.write_text(json.dumps(summary, indent=1, sort_keys=True) + "\n")
     os.replace(tmp, run / "summary.json")
     return summary
+
+
+def rerun_sample(run: Path, spec, summary: dict[str, Any], records: list[dict[str, Any]], n: int, seed: int):
+    """Up to `n` labels the oracle ran, drawn reproducibly for `seed`, run again by the oracle that made them
+    (the one at the summary's `oracle_path`, else submissions/oracle, if its identity matches); returns rows
+    comparing outcome, steps and action hash, and a warning when they cannot be re-run. For `evabench verify`."""
+    from evabench.seeding import derive_rng
+    from evabench.submission import load_submission
+    from evabench.work import Worker, WorkerConfig, job_from
+
+    recorded = summary.get("feasibility")
+    if n <= 0 or not recorded or not (run / LABELS_FILE).exists():
+        return [], []
+    labels = [line for line in read_labels(run / LABELS_FILE)[0] if line["rerun"]]
+    if not labels:
+        return [], []
+    where = [Path(p) for p in (recorded["provenance"].get("oracle_path"), DEFAULT_ORACLE) if p]
+    found = next((p for p in where if (p / "submission.yaml").is_file()), None)
+    oracle = load_submission(found) if found else None
+    if oracle is None or oracle_identity(oracle) != recorded["oracle"]:
+        return [], [f"{LABELS_FILE}: labels not re-run: the oracle that made them ({recorded['oracle']['name']}, "
+                    f"{recorded['oracle']['sha256'][:12]}) is not at {' or '.join(map(str, where))}"]  # fmt: skip
+    order = derive_rng(seed, "verify-feasibility").permutation(len(labels))[:n]
+    by_key = {r["key"]: r for r in records}
+    worker = Worker(WorkerConfig(spec_path=spec.source, submission_path=oracle.folder))
+    rows = []
+    try:
+        for line in (labels[i] for i in sorted(order)):
+            outcome = worker.run(job_from(by_key[line["key"]], spec))
+            again = {
+                "success": outcome.success,
+                "steps": outcome.steps,
+                "actions_sha256": rec.actions_sha256(outcome.actions),
+            }
+            same = {k: again[k] == line[k] for k in again}
+            rows.append({"key": line["key"], "label": line["label"], "same": same, "agree": all(same.values())})
+    finally:
+        worker.close()
+    return rows, []
 
 
 def _rerun(jobs, failures, config, workers: int, oracle: dict[str, str], write) -> None:

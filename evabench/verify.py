@@ -9,6 +9,7 @@ Reproduction, on a sample: N recorded episodes, drawn deterministically from
 every phase, are run again from their records alone and compared: success,
 steps, the action-sequence hash and the end-effector path. For a policy that
 declares itself stochastic only outcomes are compared, against a tolerance.
+Up to N feasibility labels are re-run by their oracle too (feasibility.rerun_sample).
 """
 
 from __future__ import annotations
@@ -36,12 +37,14 @@ class VerifyReport:
     problems: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
     rows: list[dict[str, Any]] = field(default_factory=list)
+    label_rows: list[dict[str, Any]] = field(default_factory=list)
+    """Feasibility labels re-run by the oracle (feasibility.rerun_sample)."""
     seconds_per_episode: float | None = None
     stochastic: bool = False
 
     @property
     def ok(self) -> bool:
-        if self.problems:
+        if self.problems or not all(r["agree"] for r in self.label_rows):
             return False
         if self.stochastic:
             return self.agreement >= STOCHASTIC_AGREEMENT
@@ -210,6 +213,7 @@ def sample(records: list[dict[str, Any]], n: int, seed: int) -> list[dict[str, A
 def verify_run(
     run: Path, n: int, seed: int = 0, spec_path: Path | None = None, submission_path: Path | None = None
 ) -> VerifyReport:
+    from evabench.feasibility import rerun_sample
     from evabench.spec import load_spec
     from evabench.submission import load_submission
     from evabench.work import Worker, WorkerConfig, job_from
@@ -249,6 +253,8 @@ def verify_run(
     finally:
         worker.close()
     report.seconds_per_episode = (time.perf_counter() - began) / max(1, len(report.rows))
+    report.label_rows, warnings = rerun_sample(run, spec, summary, records, n, seed)
+    report.warnings += warnings
     return report
 
 
@@ -273,4 +279,10 @@ def print_report(report: VerifyReport, run: Path) -> None:
                 f"stochastic policy: outcomes agree on {report.agreement:.0%} "
                 f"(tolerance: at least {STOCHASTIC_AGREEMENT:.0%})"
             )
+    if report.label_rows:
+        print(f"{'feasibility label re-run by the oracle':58s} {'success':>9s} {'steps':>9s} {'actions':>8s}")
+        for row in report.label_rows:
+            mark = {k: "=" if v else "!" for k, v in row["same"].items()}
+            print(f"{row['key'] + ' (' + row['label'] + ')':58s} {mark['success']:>9s} {mark['steps']:>9s} "
+                  f"{mark['actions_sha256']:>8s}")  # fmt: skip
     print(f"{run}: {'verified' if report.ok else 'NOT verified'}")

@@ -359,3 +359,28 @@ def test_an_unfinished_run_is_a_one_line_error(tmp_path):
                             cwd=REPO, capture_output=True, text=True)  # fmt: skip
     assert result.returncode == 2 and result.stderr.count("\n") == 1
     assert "not a finished run" in result.stderr and "Traceback" not in result.stderr
+
+
+@pytest.mark.slow
+def test_verify_re_runs_a_sample_of_the_labels_with_their_oracle(feasible, tmp_path):
+    from evabench.verify import verify_run
+
+    report = verify_run(feasible, 1)
+    assert report.ok and [row["key"] for row in report.label_rows] == ["4-best/libero_spatial/00/rotation/-/0000"]
+    assert report.label_rows[0]["agree"]
+    run = tmp_path / "run"  # labels and summary rewritten consistently, with a step count the oracle did not take
+    shutil.copytree(feasible, run)
+    _edit_line(run / "feasibility.jsonl", 0, lambda line: line.update(steps=line["steps"] + 1), reseal=True)
+    labels = lines(run / "feasibility.jsonl")
+    _edit_summary(run, lambda s: s["feasibility"].update(labels_sha256=_digest_of(labels)))
+    report = verify_run(run, 1)
+    assert not report.problems and not report.ok
+    assert report.label_rows[0]["same"] == {"success": True, "steps": False, "actions_sha256": True}
+
+
+def _digest_of(labels: list[dict]) -> str:
+    import hashlib
+
+    return hashlib.sha256(
+        "\n".join(line["digest"] for line in sorted(labels, key=lambda x: x["key"])).encode()
+    ).hexdigest()
