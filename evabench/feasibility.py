@@ -238,8 +238,10 @@ def label_run(
     if problems:
         raise UserError(f"{run}: {problems[0]}: label only a run that verifies")
     spec = load_spec(spec_path or manifest_path(run, manifest, "spec_path"))
-    if summary["records_sha256"] != records_digest(records) or summary["spec"]["hash"] != spec.hash:
-        raise UserError(f"{run}: summary.json does not match its episodes or its spec; check it with evabench verify")
+    if summary["records_sha256"] != records_digest(records):
+        raise UserError(f"{run}: summary.json does not match episodes.jsonl; check the run with evabench verify")
+    if summary["spec"]["hash"] != spec.hash:
+        raise UserError(f"{run}: ran spec {summary['spec']['hash'][:12]}, not {spec.source.name} ({spec.hash[:12]})")
     oracle_submission = load_submission(oracle_path)
     oracle = oracle_identity(oracle_submission)
     failures = {r["key"]: r for r in best_failures(records)}
