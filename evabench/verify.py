@@ -3,11 +3,13 @@
 Two kinds of check. Integrity, over everything: each record's schema and
 digest, the summary's schema, its digest over all records, its spec hash
 against the spec file, and its aggregates and search logs recomputed from the
-records (the drivers replay the records, so the CMA-ES logs are rebuilt too).
+records (the drivers replay the records, so the CMA-ES logs are rebuilt too),
+and the feasibility labels where the run has them (feasibility.check_labels).
 Reproduction, on a sample: N recorded episodes, drawn deterministically from
 every phase, are run again from their records alone and compared: success,
 steps, the action-sequence hash and the end-effector path. For a policy that
 declares itself stochastic only outcomes are compared, against a tolerance.
+Up to N feasibility labels are re-run by their oracle too (feasibility.rerun_sample).
 """
 
 from __future__ import annotations
@@ -35,12 +37,14 @@ class VerifyReport:
     problems: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
     rows: list[dict[str, Any]] = field(default_factory=list)
+    label_rows: list[dict[str, Any]] = field(default_factory=list)
+    """Feasibility labels re-run by the oracle (feasibility.rerun_sample)."""
     seconds_per_episode: float | None = None
     stochastic: bool = False
 
     @property
     def ok(self) -> bool:
-        if self.problems:
+        if self.problems or not all(r["agree"] for r in self.label_rows):
             return False
         if self.stochastic:
             return self.agreement >= STOCHASTIC_AGREEMENT
@@ -125,7 +129,7 @@ def _check_manifest(run: Path, manifest: Any) -> None:
         raise UserError(f"{run / 'run.json'}: only: must be a selection text or null (got {clip(manifest['only'])})")
 
 
-def _manifest_path(run: Path, manifest: dict[str, Any], key: str) -> Path:
+def manifest_path(run: Path, manifest: dict[str, Any], key: str) -> Path:
     value = manifest.get(key)
     if not isinstance(value, str) or not value:
         raise UserError(f"{run / 'run.json'}: {key}: must be a path (got {clip(value)}); name it with --{key[:-5]}")
@@ -133,6 +137,7 @@ def _manifest_path(run: Path, manifest: dict[str, Any], key: str) -> Path:
 
 
 def check_integrity(run: Path, spec, submission, summary, manifest, records) -> list[str]:
+    from evabench.feasibility import check_labels
     from evabench.run import Campaign, Selection
     from evabench.summary import records_digest, summarize
 
@@ -162,7 +167,7 @@ def check_integrity(run: Path, spec, submission, summary, manifest, records) -> 
     for section in ("suites", "searches", "arms", "arm_searches"):
         if again.get(section) != summary.get(section):
             problems.append(f"summary.json: '{section}' does not follow from the episodes (the summary was edited)")
-    return problems
+    return problems + check_labels(run, summary, records)
 
 
 def version_warnings(summary) -> list[str]:
@@ -208,6 +213,7 @@ def sample(records: list[dict[str, Any]], n: int, seed: int) -> list[dict[str, A
 def verify_run(
     run: Path, n: int, seed: int = 0, spec_path: Path | None = None, submission_path: Path | None = None
 ) -> VerifyReport:
+    from evabench.feasibility import rerun_sample
     from evabench.spec import load_spec
     from evabench.submission import load_submission
     from evabench.work import Worker, WorkerConfig, job_from
@@ -215,8 +221,8 @@ def verify_run(
     summary, manifest, records, problems = load_run(run)
     _check_manifest(run, manifest)
     report = VerifyReport(problems=problems)
-    spec_path = spec_path or _manifest_path(run, manifest, "spec_path")
-    submission_path = submission_path or _manifest_path(run, manifest, "submission_path")
+    spec_path = spec_path or manifest_path(run, manifest, "spec_path")
+    submission_path = submission_path or manifest_path(run, manifest, "submission_path")
     spec = load_spec(spec_path)
     submission = load_submission(submission_path)
     report.problems += check_integrity(run, spec, submission, summary, manifest, records)
@@ -247,6 +253,8 @@ def verify_run(
     finally:
         worker.close()
     report.seconds_per_episode = (time.perf_counter() - began) / max(1, len(report.rows))
+    report.label_rows, warnings = rerun_sample(run, spec, summary, records, n, seed)
+    report.warnings += warnings
     return report
 
 
@@ -271,4 +279,10 @@ def print_report(report: VerifyReport, run: Path) -> None:
                 f"stochastic policy: outcomes agree on {report.agreement:.0%} "
                 f"(tolerance: at least {STOCHASTIC_AGREEMENT:.0%})"
             )
+    if report.label_rows:
+        print(f"{'feasibility label re-run by the oracle':58s} {'success':>9s} {'steps':>9s} {'actions':>8s}")
+        for row in report.label_rows:
+            mark = {k: "=" if v else "!" for k, v in row["same"].items()}
+            print(f"{row['key'] + ' (' + row['label'] + ')':58s} {mark['success']:>9s} {mark['steps']:>9s} "
+                  f"{mark['actions_sha256']:>8s}")  # fmt: skip
     print(f"{run}: {'verified' if report.ok else 'NOT verified'}")
