@@ -31,7 +31,7 @@ def built(tmp_path_factory):
     (board / "reported" / "ablations").mkdir(parents=True)
     shutil.copyfile(PAPER, board / "reported" / "ablations" / PAPER.name)
     report = build_site(board, root / "site", [SPECS])
-    assert report.ok, report
+    assert report.clean and len(report.included) == 1, report
     page = (root / "site" / "policies" / "arms" / "good.html").read_text()
     return list(rec.read_records(run / "episodes.jsonl")), page
 
@@ -103,7 +103,7 @@ def test_the_equal_budget_table_compares_random_search_with_the_method(built):
         ordered = sorted(candidates, key=lambda r: (r["generation"], r["candidate"]))
         expected = next((i + 1 for i, r in enumerate(ordered) if not r["success"]), None)
         assert first == (str(expected) if expected else "none in 6 (none in 1 of 1 tasks)")
-    assert table["random-search"][3] == "—"  # no Best phase: no distribution
+    assert table["random-search"][4] == "—"  # no Best phase: no distribution
 
 
 def test_a_page_without_arms_has_no_ablation_section():
