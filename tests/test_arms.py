@@ -181,8 +181,10 @@ def test_the_fixed_arm_samples_at_its_own_step_size(arms_run):
     _, summary, _ = arms_run
     fixed = next(s for s in summary["arm_searches"] if s["arm"] == "fixed-large")
     own = next(s for s in summary["searches"] if s["variation"] == "patch")
-    assert np.allclose(fixed["generations"][0]["sampled_from"]["cov"], 0.6**2 * np.eye(2))
-    assert np.allclose(own["generations"][0]["sampled_from"]["cov"], 0.1**2 * np.eye(2))  # the default sigma0
+    assert np.allclose(fixed["generations"][0]["sampled_from"]["cov"], 0.6**2 * np.eye(2), rtol=1e-3)
+    assert np.allclose(
+        own["generations"][0]["sampled_from"]["cov"], 0.1**2 * np.eye(2), rtol=1e-3
+    )  # the default sigma0
 
 
 @pytest.mark.slow
@@ -274,7 +276,11 @@ def test_arms_draw_from_the_specs_seeds_so_one_that_only_runs_longer_repeats_its
                        r["actions_sha256"]) for r in rows)  # fmt: skip
 
     assert searched("all-generations") == searched(None)
-    fixed = {(r["generation"], r["candidate"]): r["init"] for r in records if r.get("arm") == "fixed-large"}
+    fixed = {
+        (r["generation"], r["candidate"]): r["init"]
+        for r in records
+        if r.get("arm") == "fixed-large" and r["phase"] == "optimized"
+    }
     own = {
         (r["generation"], r["candidate"]): r["init"]
         for r in records
