@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 
 import h5py
 import numpy as np
@@ -70,7 +71,7 @@ def test_a_changed_spec_is_refused(patch_run, tmp_path):
     run, _ = patch_run
     changed = tmp_path / "tiny.yaml"
     changed.write_text(TINY.read_text().replace("seed: 7", "seed: 8"))
-    (tmp_path / "patches").symlink_to(TINY.parent / "patches")
+    shutil.copytree(TINY.parent / "patches", tmp_path / "patches")
     with pytest.raises(UserError, match="not the spec"):
         adversarial_plan(run, changed, per_task=1, inits=None, seed=0)
 
@@ -89,7 +90,7 @@ def test_under_a_patch_the_oracle_demonstrates_its_clean_trajectory(tmp_path):
     """The oracle sees no camera: the varied episode must take the clean episode's actions, step for step."""
     patched = oracle_plan([demos.DemoJob(0, 5, "patch", (0.1, -0.05), "test", 0)], keep_per_group=1)
     demos.collect(patched, tmp_path / "patched")
-    clean = oracle_plan([], inits=(5,), spec=None, spec_hash=None)
+    clean = oracle_plan([demos.DemoJob(0, 5)])  # the same scene (the spec's variations built in), unvaried
     demos.collect(clean, tmp_path / "clean")
     job = patched.jobs()[0]
     with (
@@ -101,7 +102,7 @@ def test_under_a_patch_the_oracle_demonstrates_its_clean_trajectory(tmp_path):
         assert json.loads(a["demo"].attrs["pair"]) == {"task": 0, "init": 5, "variation": None}
         assert json.loads(a["demo"].attrs["applied"])["image_sha256"] == load_spec(TINY).variations["patch"].sha256
         np.testing.assert_array_equal(a["demo/actions"][()], b["demo/actions"][()])
-        assert not np.array_equal(a["demo/states"][()], b["demo/states"][()])  # the patch is in the scene
+        np.testing.assert_array_equal(a["demo/states"][()], b["demo/states"][()])  # the patch is visual only
     names = sorted(p.name for p in (tmp_path / "patched").glob("*_demo.hdf5"))
     assert len(names) == 1 and names[0].endswith("_patch_demo.hdf5")
 

@@ -105,7 +105,7 @@ def test_same_plan_same_files_and_resume_skips_done(collected, tmp_path):
     removed = folder / demos.EPISODES_DIR / demos.episode_name(1, 3)
     removed.rename(tmp_path / "kept.hdf5")
     try:
-        assert demos.prepare(plan, folder) == [(1, 3)]
+        assert demos.prepare(plan, folder) == [demos.DemoJob(1, 3)]
     finally:
         (tmp_path / "kept.hdf5").rename(removed)
 
