@@ -399,6 +399,11 @@ def prepare(plan: DemoPlan, folder: Path) -> list[DemoJob]:
         plan_path.write_text(json.dumps(wanted, indent=2) + "\n")
     for stale in (folder / EPISODES_DIR).glob("*.partial"):
         stale.unlink()
+    return not_done(plan, folder)
+
+
+def not_done(plan: DemoPlan, folder: Path) -> list[DemoJob]:
+    """The plan's episodes without a file in `folder` yet."""
     done = {p.name for p in (folder / EPISODES_DIR).glob("*.hdf5")}
     return [job for job in plan.jobs() if job.file not in done]
 
@@ -425,25 +430,20 @@ def kept(plan: DemoPlan, folder: Path) -> list[DemoJob]:
     return out
 
 
-def next_wave(plan: DemoPlan, folder: Path) -> list[DemoJob]:
-    """The episodes to run now: all that are not done, or, with `keep_per_group`, for each group short of
-    successes as many of its next listed episodes as it still lacks (so the kept ones do not depend on the
-    order episodes finish in)."""
-    todo = prepare(plan, folder)
+def next_wave(plan: DemoPlan, folder: Path, todo: list[DemoJob]) -> list[DemoJob]:
+    """Of the episodes not done (`todo`, in plan order), those to run now: all of them, or, with
+    `keep_per_group`, for each group short of successes as many of its next listed episodes as it still
+    lacks (so the kept ones do not depend on the order episodes finish in)."""
     if plan.keep_per_group is None:
         return todo
-    have: dict[tuple[int, str | None], int] = {}
+    counted: dict[tuple[int, str | None], int] = {}  # kept, then taken into this wave
     for job in kept(plan, folder):
-        have[job.group] = have.get(job.group, 0) + 1
-    pending_before = {job.file for job in todo}
-    wave, taken = [], {}
-    for job in plan.jobs():
-        if job.file not in pending_before:
-            continue
-        short = plan.keep_per_group - have.get(job.group, 0)
-        if taken.get(job.group, 0) < short:
+        counted[job.group] = counted.get(job.group, 0) + 1
+    wave = []
+    for job in todo:
+        if counted.get(job.group, 0) < plan.keep_per_group:
             wave.append(job)
-            taken[job.group] = taken.get(job.group, 0) + 1
+            counted[job.group] = counted.get(job.group, 0) + 1
     return wave
 
 
@@ -452,9 +452,10 @@ def collect(plan: DemoPlan, folder: Path, *, workers: int = 1, stream=sys.stderr
     the per-task files."""
     from evabench.run import Progress
 
-    todo = next_wave(plan, folder)
+    pending = prepare(plan, folder)
+    todo = next_wave(plan, folder, pending)
     total = len(plan.jobs())
-    done = total - len(prepare(plan, folder))
+    done = total - len(pending)
     progress = Progress(total, stream=stream, already=done)
     phase = "dagger" if plan.learner else "demos"
     stream.write(f"{plan.suite}: {total} episodes planned, {done} already in {folder}\n")
@@ -476,13 +477,13 @@ def collect(plan: DemoPlan, folder: Path, *, workers: int = 1, stream=sys.stderr
                     plan_json = json.dumps(plan.to_json())
                     pool = ProcessPoolExecutor(workers, mp_context=context, initializer=_init_worker,
                                                initargs=(plan_json,))  # fmt: skip
-                pending: set[Future] = {pool.submit(_collect, job, str(folder)) for job in todo}
-                while pending:
-                    finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+                running: set[Future] = {pool.submit(_collect, job, str(folder)) for job in todo}
+                while running:
+                    finished, running = wait(running, return_when=FIRST_COMPLETED)
                     for future in finished:
                         record = future.result()
                         progress.update({"phase": phase, "success": record["success"]})
-            todo = next_wave(plan, folder)
+            todo = next_wave(plan, folder, not_done(plan, folder))
     finally:
         if collector is not None:
             collector.close()
