@@ -48,7 +48,7 @@ import numpy as np
 
 from evabench.errors import UserError
 from evabench.policy import PolicyInterface, TaskContext, as_action_chunk, task_context
-from evabench.render import Camera, Drawing
+from evabench.render import PROFILES, Camera, Drawing
 from evabench.scene import Observation
 
 PLAN_FILE = "demos.json"
@@ -119,6 +119,9 @@ class DemoPlan:
     """The episodes one by one, instead of every task with every init state."""
     keep_per_group: int | None = None
     """Keep the first N successful episodes of each (task, variation), in plan order."""
+    profile: str | None = None
+    """A render profile (evabench.render.PROFILES) the cameras draw with instead of `antialias` alone; match the
+    spec the policy will be evaluated with (eva-libero-ablations: fast)."""
 
     def jobs(self) -> list[DemoJob]:
         if self.episodes:
@@ -131,7 +134,8 @@ class DemoPlan:
         data["tasks"], data["inits"] = list(self.tasks), list(self.inits)
         data["learner_sha256"] = [list(pair) for pair in self.learner_sha256]
         data["episodes"] = [job.to_json() for job in self.episodes]
-        for name in ("spec", "spec_hash", "episodes", "keep_per_group"):  # plans written before these compare equal
+        # plans written before these fields compare equal
+        for name in ("spec", "spec_hash", "episodes", "keep_per_group", "profile"):
             if not data[name]:
                 del data[name]
         return data
@@ -200,7 +204,7 @@ class Collector:
         self.recorder = _Recorder(plan, OraclePolicy(), learner)
         self.scenes: dict[int, Any] = {}
         self.variations: Any = ()
-        self.drawing = Drawing(antialias=plan.antialias)
+        self.drawing = PROFILES[plan.profile].drawing if plan.profile else Drawing(antialias=plan.antialias)
         if plan.spec is not None:
             spec = load_plan_spec(plan)
             self.variations, self.drawing = spec.variations, spec.render.drawing
@@ -379,6 +383,7 @@ def plan_from_json(data: dict[str, Any]) -> DemoPlan:
             for job in data.get("episodes", ())
         ),
         keep_per_group=data.get("keep_per_group"),
+        profile=data.get("profile"),
     )
 
 
@@ -572,6 +577,8 @@ def register(subparsers) -> None:
     p.add_argument("--max-steps", type=int, help="step limit (default: the suite's)")
     p.add_argument("--wait-steps", type=int, default=10)
     p.add_argument("--antialias", action="store_true", help="multisampled rendering (match the evaluation spec)")
+    p.add_argument("--profile", choices=sorted(PROFILES),
+                   help="draw with this render profile (match the evaluation spec's render.profile)")  # fmt: skip
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--noise", type=float, default=0.0, help="std of noise on executed arm commands")
     p.add_argument("--learner", help="submission folder: collect a DAgger round with it acting")
@@ -607,6 +614,8 @@ def cmd_demos(args) -> int:
     names = parse_cameras(args.cameras)
     if args.size < 8 or args.workers < 1 or args.noise < 0 or not 0 <= args.beta <= 1:
         raise UserError("--size must be at least 8, --workers at least 1, --noise >= 0, --beta in [0, 1]")
+    if args.profile and args.antialias:
+        raise UserError("--antialias: a render profile sets anti-aliasing itself; give --profile alone")
     learner_sha: tuple[tuple[str, str], ...] = ()
     if args.learner:
         from evabench.submission import load_submission
@@ -620,6 +629,7 @@ def cmd_demos(args) -> int:
         max_steps=args.max_steps or suites.DEFAULT_MAX_STEPS[args.suite],
         wait_steps=args.wait_steps,
         antialias=args.antialias,
+        profile=args.profile,
         seed=args.seed,
         noise=args.noise,
         learner=str(args.learner) if args.learner else None,

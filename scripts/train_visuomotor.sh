@@ -7,6 +7,8 @@
 #
 #   scripts/train_visuomotor.sh                 # the committed policy's recipe
 #   SEED=1 WORK=data/vm-seed1 scripts/train_visuomotor.sh
+#   SUITE=libero_spatial PROFILE=fast WORK=data/visuomotor-spatial NAME=visuomotor-spatial \
+#     scripts/train_visuomotor.sh             # the ablation spec's reference (eva-libero-ablations)
 #
 # On this 2-core CPU it takes hours; the README lists each stage's measured time.
 set -euo pipefail
@@ -26,10 +28,14 @@ DAGGER_STEPS=${DAGGER_STEPS:-200}
 EPOCHS=${EPOCHS:-20}
 DAGGER_EPOCHS=${DAGGER_EPOCHS:-10}
 NOISE=${NOISE:-0.1}
+PROFILE=${PROFILE:-}                 # a render profile: draw the demonstrations as the evaluation spec will
+NAME=${NAME:-visuomotor}             # the submission folder the weights are copied into
 EVABENCH=.venv/bin/evabench
+drawing=()
+if [ -n "$PROFILE" ]; then drawing=(--profile "$PROFILE"); fi
 
 "$EVABENCH" demos --suite "$SUITE" --inits "$DEMO_INITS" --size "$SIZE" --seed "$SEED" --noise "$NOISE" \
-  --workers "$WORKERS" --out "$WORK/demos"
+  "${drawing[@]}" --workers "$WORKERS" --out "$WORK/demos"
 folders=("$WORK/demos")
 if [ ! -f "$WORK/round0/train.json" ]; then
   "$EVABENCH" train "${folders[@]}" --out "$WORK/round0" --seed "$SEED" --epochs "$EPOCHS"
@@ -37,7 +43,7 @@ fi
 for round in $(seq 1 "$DAGGER_ROUNDS"); do
   previous="$WORK/round$((round - 1))"
   "$EVABENCH" demos --suite "$SUITE" --inits "$DAGGER_INITS" --size "$SIZE" --seed "$((SEED + round))" \
-    --learner "$previous" --beta "$DAGGER_BETA" --max-steps "$DAGGER_STEPS" --workers "$WORKERS" \
+    --learner "$previous" --beta "$DAGGER_BETA" --max-steps "$DAGGER_STEPS" "${drawing[@]}" --workers "$WORKERS" \
     --out "$WORK/dagger$round"
   folders+=("$WORK/dagger$round")
   if [ ! -f "$WORK/round$round/train.json" ]; then
@@ -47,7 +53,7 @@ for round in $(seq 1 "$DAGGER_ROUNDS"); do
 done
 
 final="$WORK/round$DAGGER_ROUNDS"
-mkdir -p submissions/visuomotor
-cp "$final/policy.pt" "$final/train_log.csv" "$final/loss.svg" "$final/train.json" submissions/visuomotor/
-sed 's/^name: .*/name: visuomotor/' "$final/submission.yaml" > submissions/visuomotor/submission.yaml
-echo "copied $final into submissions/visuomotor/"
+mkdir -p "submissions/$NAME"
+cp "$final/policy.pt" "$final/train_log.csv" "$final/loss.svg" "$final/train.json" "submissions/$NAME/"
+sed "s/^name: .*/name: $NAME/" "$final/submission.yaml" > "submissions/$NAME/submission.yaml"
+echo "copied $final into submissions/$NAME/"

@@ -116,6 +116,46 @@ def test_another_plan_in_the_same_folder_is_refused(collected):
         demos.prepare(tiny_plan(seed=6, noise=0.2), folder)
 
 
+def test_a_render_profile_draws_the_demonstrations_as_an_evaluation_with_that_profile_would(collected, tmp_path):
+    """`--profile fast` records what a scene drawn with the fast profile shows at the first step, not the default."""
+    from evabench.render import PROFILES
+    from evabench.scene import LiberoScene
+
+    plan, folder, _ = collected
+    fast = tmp_path / "fast"
+    options = [
+        "--tasks",
+        "1",
+        "--inits",
+        "3",
+        "--size",
+        "32",
+        "--max-steps",
+        "3",
+        "--wait-steps",
+        "2",
+        "--seed",
+        "5",
+        "--profile",
+        "fast",
+    ]
+    assert cli(["demos", "--suite", "libero_object", *options, "--out", str(fast)]) == 0
+    assert json.loads((fast / demos.PLAN_FILE).read_text())["profile"] == "fast"
+    assert "profile" not in json.loads((folder / demos.PLAN_FILE).read_text())  # older plans still compare equal
+    name = demos.episode_name(1, 3)
+    with h5py.File(fast / demos.EPISODES_DIR / name, "r") as f, h5py.File(folder / demos.EPISODES_DIR / name, "r") as g:
+        drawn_fast, drawn_default = f["demo/obs/agentview_rgb"][0], g["demo/obs/agentview_rgb"][0]
+    scene = LiberoScene("libero_object", 1, cameras=plan.cameras, drawing=PROFILES["fast"].drawing)
+    try:
+        scene.reset(3)
+        scene.settle(2)
+        np.testing.assert_array_equal(scene.observe().images["agentview"], drawn_fast)
+    finally:
+        scene.close()
+    assert np.abs(drawn_fast.astype(int) - drawn_default).mean() > 0.5
+    assert cli(["demos", "--suite", "libero_object", "--profile", "fast", "--antialias", "--out", str(tmp_path)]) != 0
+
+
 def test_noise_perturbs_what_is_executed_not_the_label(tmp_path):
     demos.collect(tiny_plan(inits=(3,), noise=0.3), tmp_path)
     with h5py.File(tmp_path / demos.EPISODES_DIR / demos.episode_name(1, 3), "r") as f:
