@@ -91,6 +91,8 @@ def episodes_frame(records: Iterable[dict[str, Any]]) -> pd.DataFrame:
             "actions_sha256": r["actions_sha256"],
             "digest": r["digest"],
         }
+        if "arm" in r:
+            row["arm"] = r["arm"]
         for name, value in sorted((r["params"] or {}).items()):
             row[f"param.{name}"] = value
         rows.append(row)
@@ -103,6 +105,13 @@ def episodes_frame(records: Iterable[dict[str, Any]]) -> pd.DataFrame:
     frame["generation"] = frame["generation"].astype("Int64")
     frame["candidate"] = frame["candidate"].astype("Int64")
     return frame
+
+
+def own_search(frame: pd.DataFrame) -> pd.DataFrame:
+    """The Clean, Random and Best episodes of the spec's own search: an ablation arm's (column `arm`, present
+    only where a spec has arms) never count in its failure rates."""
+    main = frame[frame["phase"].isin([CLEAN, *(p for p, _ in PHASES)])]
+    return main[main["arm"].isna()] if "arm" in main.columns else main
 
 
 def failure_rates(frame: pd.DataFrame, by: list[str]) -> pd.DataFrame:
@@ -124,7 +133,7 @@ def failure_rates(frame: pd.DataFrame, by: list[str]) -> pd.DataFrame:
 
 def table_cells(frame: pd.DataFrame) -> dict[CellKey, Cell]:
     """The cells of a verified result's block: per (condition, suite or average, phase)."""
-    main = frame[frame["phase"].isin([CLEAN, *(p for p, _ in PHASES)])]
+    main = own_search(frame)
     cells: dict[CellKey, Cell] = {}
     per_suite = failure_rates(main, ["condition", "suite", "phase"])
     pooled = failure_rates(main, ["condition", "phase"]).assign(suite=AVERAGE)
@@ -197,7 +206,7 @@ def mark_worst(blocks: list[Block], columns: list[str]) -> None:
 
 def task_rows(frame: pd.DataFrame) -> list[dict[str, Any]]:
     """Per (suite, task): the cells of each condition and phase."""
-    main = frame[frame["phase"].isin([CLEAN, *(p for p, _ in PHASES)])]
+    main = own_search(frame)
     rates = failure_rates(main, ["suite", "task", "condition", "phase"])
     rows: dict[tuple[str, int], dict[str, Any]] = {}
     for r in rates.itertuples(index=False):
@@ -206,6 +215,27 @@ def task_rows(frame: pd.DataFrame) -> list[dict[str, Any]]:
             float(r.failure_rate), int(r.failures), int(r.episodes), (float(r.ci_low), float(r.ci_high))
         )
     return [rows[k] for k in sorted(rows, key=lambda k: (_suite_order(k[0]), k[1]))]
+
+
+def feasibility_rows(summary: dict[str, Any], cells: dict[CellKey, Cell]) -> list[dict[str, Any]]:
+    """Per suite and variation of a result labelled by `evabench feasibility`: its Best cell (from the
+    records, as in the main table) beside the Best failure rate counting feasible failures only, and the
+    labels' counts. From summary.json's `feasibility` section, which the build accepts only if it follows
+    from feasibility.jsonl (`evabench.feasibility.check_labels`). No labels: no rows."""
+    order = [c for c, _ in CONDITIONS]
+    rows = []
+    suites = summary.get("feasibility", {}).get("suites", {})
+    for suite in sorted(suites, key=_suite_order):
+        for kind in sorted(suites[suite], key=lambda k: (order.index(k) if k in order else len(order), k)):
+            e = suites[suite][kind]
+            rows.append({
+                "suite": suite,
+                "variation": kind,
+                "best": cells.get((kind, suite, "best")),
+                "feasible_only": Cell(e["failure_rate"], e["feasible"], e["episodes"], tuple(e["ci95"])),
+                **{k: e[k] for k in ("failed", "feasible", "infeasible", "errored")},
+            })  # fmt: skip
+    return rows
 
 
 def _suite_order(suite: str) -> tuple[int, str]:
