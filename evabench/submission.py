@@ -38,6 +38,9 @@ class Submission:
     weights: tuple[tuple[str, str], ...] = ()
     """(path relative to the folder, sha256)."""
     notes: str = ""
+    baseline: str | None = None
+    """The name of the submission this policy was trained from (fine-tuned, distilled), if it names one: the
+    site then shows this policy's result beside the baseline's on the same spec (before and after)."""
 
     @property
     def path(self) -> Path:
@@ -115,9 +118,17 @@ def load_submission(folder: str | Path) -> Submission:
             problems.append((f"weights[{i}].sha256", f"does not match {shown} (the file's sha256 is {digest})"))
     if raw["name"] != folder.name and folder.name != "":
         problems.append(("name", f"must match its folder name '{clip(folder.name)}' (got '{clip(raw['name'])}')"))
+    problems += baseline_problems(raw)
     if problems:
         raise SpecError(source, problems)
     return from_mapping(raw, folder)
+
+
+def baseline_problems(raw: dict[str, Any]) -> list[tuple[str, str]]:
+    """A schema-valid submission's `baseline` must name another submission, not itself."""
+    if raw.get("baseline") == raw["name"]:
+        return [("baseline", f"names this submission itself ('{raw['name']}'); name the one it was trained from")]
+    return []
 
 
 def from_mapping(raw: dict[str, Any], folder: Path) -> Submission:
@@ -138,6 +149,7 @@ def from_mapping(raw: dict[str, Any], folder: Path) -> Submission:
         links=dict(raw.get("links", {})),
         weights=tuple((w["path"], w["sha256"]) for w in raw.get("weights", [])),
         notes=raw.get("notes", ""),
+        baseline=raw.get("baseline"),
     )
 
 

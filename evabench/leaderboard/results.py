@@ -56,7 +56,7 @@ from typing import Any
 from evabench.errors import SpecError, UserError
 from evabench.feasibility import LABELS_FILE
 from evabench.spec import Spec, load_spec
-from evabench.submission import FILE_NAME, Submission, from_mapping
+from evabench.submission import FILE_NAME, Submission, baseline_problems, from_mapping
 from evabench.validation import load_document, load_schema
 
 RUN_FILES = ("summary.json", "episodes.jsonl", "run.json")
@@ -353,6 +353,8 @@ def read_submission(path: Path) -> tuple[Submission, dict[str, Any]]:
     raw = load_document(path, "submission.schema.json")
     if raw["name"] != path.parent.name:
         raise SpecError(str(path), [("name", f"must match its folder name '{path.parent.name}' (got '{raw['name']}')")])
+    if problems := baseline_problems(raw):
+        raise SpecError(str(path), problems)
     submission = from_mapping(raw, path.parent)
     return submission, raw
 
