@@ -18,7 +18,7 @@ import evabench
 from evabench.errors import UserError
 from evabench.feasibility import LABELS_FILE
 from evabench.leaderboard import aggregate as agg
-from evabench.leaderboard import pages, plots
+from evabench.leaderboard import before_after, pages, plots
 from evabench.leaderboard.ablations import ablation_tables, load_paper_ablations
 from evabench.leaderboard.reported import ReportedTable, load_reported
 from evabench.leaderboard.results import REPORTED_FOLDER, Rejected, Result, load_results, load_specs, unusable
@@ -41,6 +41,8 @@ class BuildReport:
     reported: list[ReportedTable] = field(default_factory=list)
     reported_rejected: list[tuple[str, list[str]]] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
+    """What did not stop the build but is not shown: spec files that are not specs, before-and-after
+    comparisons a result's baseline cannot give (see `before_after`)."""
     files: int = 0
 
     @property
@@ -92,13 +94,18 @@ def site_files(
         "phases": agg.PHASES,
         "suite_labels": agg.SUITE_LABELS,
         "variation_labels": plots.VARIATION_LABELS,
+        "condition_labels": dict(agg.CONDITIONS),
+        "phase_labels": plots.PHASE_LABELS,
     }
+    compared, notes = before_after.comparisons(results, report.rejected)
+    report.warnings += notes
     sections, shown = [], []
     for spec, group in spec_groups(results):
         columns = agg.suite_columns(s.name for s in spec.suites)
         conditions = spec_conditions(spec)
         page_common = {**common, "conditions": conditions}
-        usable = [v for v in (shown_result(r, columns, page_common, report) for r in group) if v is not None]
+        usable = [shown_result(r, columns, page_common, report, compared) for r in group]
+        usable = [v for v in usable if v is not None]
         if not usable:
             continue
         full = [v.block for v in usable if not v.result.partial]
@@ -144,11 +151,21 @@ def site_files(
     return files
 
 
-def shown_result(result: Result, columns: list[str], common: dict[str, Any], report: BuildReport) -> Shown | None:
-    """The block and page files of `result`, or None (and the reason in `report.rejected`) if it cannot be shown."""
+def shown_result(
+    result: Result,
+    columns: list[str],
+    common: dict[str, Any],
+    report: BuildReport,
+    compared: dict[str, before_after.Comparison] | None = None,
+) -> Shown | None:
+    """The block and page files of `result`, or None (and the reason in `report.rejected`) if it cannot be shown.
+
+    `compared`: the before-and-after comparisons of the site, by the fine-tuned result's key.
+    """
+    compared = compared or {}
     try:
         block = verified_block(result)
-        files = policy_files(result, block, columns, common)
+        files = policy_files(result, block, columns, common, compared)
     except Exception as exc:  # whatever one submitted result does must not take the site down
         report.rejected.append(Rejected(f"{result.key}", [unusable(exc)]))
         return None
@@ -215,8 +232,19 @@ def reported_blocks(table: ReportedTable) -> list[agg.Block]:
     ]
 
 
-def policy_files(result: Result, block: agg.Block, columns: list[str], common: dict[str, Any]) -> dict[str, bytes]:
-    """policies/<spec name>/<name>.html and its files under data/<spec name>/<name>/."""
+def policy_files(
+    result: Result,
+    block: agg.Block,
+    columns: list[str],
+    common: dict[str, Any],
+    compared: dict[str, before_after.Comparison] | None = None,
+) -> dict[str, bytes]:
+    """policies/<spec name>/<name>.html and its files under data/<spec name>/<name>/.
+
+    `compared` (by the fine-tuned result's key): a result in it gets its before-and-after section, and its
+    baseline's page a link to that section.
+    """
+    compared = compared or {}
     summary, spec = result.summary, result.spec
     data, root = f"data/{result.key}", "../../"
     files: dict[str, bytes] = {}
@@ -272,6 +300,14 @@ def policy_files(result: Result, block: agg.Block, columns: list[str], common: d
         for phase, phase_label in agg.PHASES
         if (condition, phase) in present
     ]
+    ba = None
+    if result.key in compared:
+        ba = before_after_view(compared[result.key], files, data, root)
+    fine_tuned = [
+        {"display_name": c.tuned.submission.display_name, "href": f"{root}policies/{c.tuned.key}.html"}
+        for _, c in sorted(compared.items())
+        if c.base.key == result.key
+    ]
     sub = result.submission
     view = {
         "name": result.name,
@@ -307,9 +343,29 @@ def policy_files(result: Result, block: agg.Block, columns: list[str], common: d
         "worst": agg.worst_configurations(summary, spec),
         "downloads": downloads,
         "ablations": ablation_tables(summary, spec, common["paper_ablations"]),
+        "before_after": ba,
+        "fine_tuned": fine_tuned,
     }
     files[f"policies/{result.key}.html"] = _text(pages.render("policy.html", **context))
     return files
+
+
+def before_after_view(comparison: before_after.Comparison, files: dict[str, bytes], data: str, root: str) -> dict:
+    """What the fine-tuned result's page shows of its comparison; the chart goes into `files`."""
+    file = f"{data}/plots/before-after.svg"
+    groups = [(v, [(row.phase, row.before, row.after) for row in rows]) for v, rows in comparison.variations()]
+    files[file] = _text(plots.before_after(groups))
+    base = comparison.base
+    return {
+        "base": {"name": base.name, "display_name": base.submission.display_name,
+                 "href": f"{root}policies/{base.key}.html"},
+        "spec_hash": base.spec.hash,
+        "rows": comparison.rows,
+        "errors": comparison.errors,
+        "unpaired": comparison.unpaired,
+        "chart": f"{root}{file}",
+        "chart_width": 190 + 220 * len(groups),
+    }  # fmt: skip
 
 
 def spec_views(specs: list[Spec], results: list[Result]) -> list[dict[str, Any]]:

@@ -28,7 +28,9 @@ def environment() -> jinja2.Environment:
         lstrip_blocks=True,
         keep_trailing_newline=True,
     )
-    env.filters.update(pct=pct, signed=signed, interval=interval, cell_title=cell_title, data_value=data_value)
+    env.filters.update(
+        pct=pct, signed=signed, interval=interval, cell_title=cell_title, data_value=data_value, p_value=p_value
+    )
     return env
 
 
@@ -69,3 +71,8 @@ def cell_title(cell: Cell) -> str:
 
 def data_value(cell: Cell | None) -> str:
     return "" if cell is None or cell.rate is None else repr(round(cell.rate, 6))
+
+
+def p_value(p: float) -> str:
+    """A p-value to three significant digits."""
+    return f"{p:.3g}"

@@ -112,3 +112,35 @@ def eef_path(perturbed: dict[str, Any], clean: dict[str, Any] | None) -> str:
         ax.legend(loc="upper left", fontsize=7, frameon=False)
         ax.set_title("o start, x end", fontsize=7, loc="right")
         return to_svg(fig)
+
+
+BEFORE_COLOUR = "#92c5de"
+AFTER_COLOUR = "#0571b0"
+PHASE_LABELS = {"clean": "Clean", "random": "Random", "best": "Best"}
+
+
+def before_after(groups: list[tuple[str, list[tuple[str, Any, Any]]]]) -> str:
+    """Grouped bars, a panel per variation: the failure rate of each phase (Clean, Random, Best) before
+    (the baseline) and after (the fine-tuned policy), with 95% intervals. `groups`: per variation, its
+    (phase, before cell, after cell), a cell being an `aggregate.Cell` or None."""
+    with matplotlib.rc_context(RC):
+        fig = _figure(1.9 + 2.2 * len(groups), 3.0)
+        axes = fig.subplots(1, len(groups), sharey=True, squeeze=False)[0]
+        for ax, (variation, rows) in zip(axes, groups, strict=True):
+            x = list(range(len(rows)))
+            for offset, side, colour, label in ((-0.2, 1, BEFORE_COLOUR, "before (baseline)"),
+                                                (0.2, 2, AFTER_COLOUR, "after (fine-tuned)")):  # fmt: skip
+                cells = [row[side] for row in rows]
+                y = [100 * c.rate if c is not None else 0.0 for c in cells]
+                err = [[100 * (c.rate - c.ci[0]) if c is not None else 0.0 for c in cells],
+                       [100 * (c.ci[1] - c.rate) if c is not None else 0.0 for c in cells]]  # fmt: skip
+                ax.bar([i + offset for i in x], y, width=0.4, color=colour, label=label, yerr=err, capsize=2,
+                       error_kw={"linewidth": 0.8, "ecolor": "#333333"})  # fmt: skip
+            ax.set_xticks(x, [PHASE_LABELS.get(phase, phase) for phase, _, _ in rows])
+            ax.set_title(VARIATION_LABELS.get(variation, variation), loc="left")
+            _percent_axis(ax)
+            if ax is not axes[0]:
+                ax.set_ylabel("")
+        handles, labels = axes[0].get_legend_handles_labels()
+        fig.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, 0.0), ncol=2, fontsize=7, frameon=False)
+        return to_svg(fig)
