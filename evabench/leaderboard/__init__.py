@@ -2,7 +2,8 @@
 
 Modules: `results` (loading a result folder and checking it holds up),
 `reported` (published numbers, validated), `aggregate` (the numbers, with
-pandas, from the episode records), `plots` (matplotlib SVGs), `pages`
+pandas, from the episode records), `before_after` (a fine-tuned policy beside
+its baseline), `plots` (matplotlib SVGs), `pages`
 (jinja2 templates shipped in `templates/`), `build` (the site, written
 deterministically). Importing this package is cheap; pandas, matplotlib and
 jinja2 load only when a site is built.
