@@ -11,8 +11,8 @@
 # chosen on):
 # - tasks 1, 2 and 6 are the ones where the policy is good clean (10/10,
 #   10/10, 9/10) and random rotations leave room (it failed 2, 1 and 3 of 6);
-#   on most other tasks random rotations already beat it (5 or 6 of 6) or it
-#   fails clean;
+#   on the others it fails clean half the time or more (tasks 0, 4, 5) or
+#   random rotations beat it in 4 or 5 of 6 (tasks 3, 7, 8, 9);
 # - the paper's full rotation space, so that the search, not the bounds, finds
 #   what beats the policy;
 # - a search of 8 candidates for at most 20 generations (the paper: 10 for 50),
