@@ -15,10 +15,13 @@
 #   random rotations beat it in 4 or 5 of 6 (tasks 3, 7, 8, 9);
 # - the paper's full rotation space, so that the search, not the bounds, finds
 #   what beats the policy;
-# - a search of 8 candidates for at most 20 generations (the paper: 10 for 50),
-#   with the plateau rule's window and minimum scaled to that budget. A failed
-#   episode costs about 5.6 s here with 2 workers, so the whole spec is at
-#   most about 3,650 episodes, under 6 hours.
+# - a search of 6 candidates for at most 10 generations (the paper: 10 for
+#   50), 10 random rotations and 6 evaluation episodes per task, and the
+#   plateau rule's window and minimum scaled to that budget. The whole spec is
+#   at most 1,500 episodes, so that it finishes inside one working session on
+#   this machine (about 2 hours with 2 workers): its disk does not outlive a
+#   session, and a first version at 8 candidates x 20 generations (3,654
+#   episodes, about 6 hours) was lost with it part way.
 name: eva-libero-ablations
 version: 1
 seed: 20261217
@@ -26,7 +29,7 @@ description: >
   LIBERO-Spatial tasks 1, 2 and 6, init states 0-9 (never in the
   visuomotor-spatial policy's demonstrations), object rotation over the
   paper's full space; drawn with the fast render profile. CMA-ES with
-  learning-rate adaptation (8 candidates, at most 20 generations, early
+  learning-rate adaptation (6 candidates, at most 10 generations, early
   stopping) beside the paper's ablation arms (fixed small, medium and large
   step sizes; all generations) and random search at the same budget, each
   search's 3 best configurations re-run, and the failure rate against
@@ -56,19 +59,19 @@ variations:
 protocol:
   wait_steps: 10
   clean: {enabled: true}
-  random: {episodes_per_task: 20}
+  random: {episodes_per_task: 10}
   optimized:
     optimizer: cmaes
     lr_adapt: true        # the method: CMA-ES with learning-rate adaptation
-    population: 8
-    generations: 20
+    population: 6
+    generations: 10
     sigma0: 0.3
     mu0: 0.0
-  early_stopping: {enabled: true, window: 4, min_delta: 0.02, min_generations: 8}
+  early_stopping: {enabled: true, window: 3, min_delta: 0.02, min_generations: 5}
   objective: {failure_weight: auto, alignment: truncate}
-  evaluation: {episodes_per_task: 12}
+  evaluation: {episodes_per_task: 6}
   ablations:
-    generations: [0, 5, 10, 15, 20]
+    generations: [0, 2, 4, 6, 8, 10]
     scale_ratios: [1, 3, 10]
     top_k: 3
     arms:
