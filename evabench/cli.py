@@ -105,6 +105,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--submission", type=Path, required=True, help="submissions/<name> folder")
     p.add_argument("--results", type=Path, default=Path("leaderboard"), help="default: leaderboard/")
     p.add_argument("--sample", type=int, default=4, help="episodes verify re-runs first (0: integrity only)")
+    p.add_argument("--spec", type=Path, help="the spec file (default: the one the run names)")
     p.add_argument(
         "--partial", action="store_true",
         help="add a run of part of the spec (--only); the site shows it apart, labelled, and never ranks it",
@@ -194,12 +195,12 @@ def cmd_add_result(args: argparse.Namespace) -> int:
     from evabench.leaderboard.results import add_result, check_filable
     from evabench.verify import print_report, verify_run
 
-    coverage = check_filable(args.run, args.partial)  # before re-running anything
-    report = verify_run(args.run, args.sample, submission_path=args.submission)
+    coverage = check_filable(args.run, args.partial, args.spec)  # before re-running anything
+    report = verify_run(args.run, args.sample, spec_path=args.spec, submission_path=args.submission)
     print_report(report, args.run)
     if not report.ok:
         raise UserError(f"{args.run} did not verify; not added to {args.results}")
-    target = add_result(args.run, args.submission, args.results, partial=args.partial)
+    target = add_result(args.run, args.submission, args.results, partial=args.partial, spec_path=args.spec)
     if coverage.complete:
         print(f"added {target}")
     else:

@@ -141,6 +141,34 @@ def test_add_result_accepts_only_a_verified_run(finished, copy, tmp_path):
     assert not (tmp_path / "results" / "tiny" / "good").exists()
 
 
+def test_add_result_takes_the_spec_from_spec_when_the_recorded_path_is_gone(copy, tmp_path):
+    """A run made elsewhere names a spec path this machine lacks; --spec gives the file, and the spec's hash decides."""
+    spec = tmp_path / "moved" / "tiny.yaml"
+    shutil.copytree(TINY.parent / "patches", spec.parent / "patches")  # the patch image it names, beside it
+    shutil.copy(TINY, spec)
+    manifest = json.loads((copy / "run.json").read_text())
+    manifest["spec_path"] = str(tmp_path / "gone" / "tiny.yaml")
+    (copy / "run.json").write_text(json.dumps(manifest))
+
+    def add(*extra):
+        return subprocess.run(
+            [sys.executable, "-m", "evabench.cli", "add-result", str(copy), "--submission", str(GOOD),
+             "--results", str(tmp_path / "results"), "--sample", "1", "--partial", *extra],
+            capture_output=True, text=True, cwd=REPO,
+        )  # fmt: skip
+
+    missing = add()
+    assert missing.returncode == 2 and "gone" in missing.stderr and "Traceback" not in missing.stderr
+    assert not (tmp_path / "results").exists()
+    ok = add("--spec", str(spec))
+    assert ok.returncode == 0, ok.stdout + ok.stderr
+    assert (tmp_path / "results" / "tiny" / "good" / "summary.json").is_file()
+    spec.write_text(spec.read_text().replace("seed:", "seed: 1 #", 1))  # another spec at that path
+    shutil.rmtree(tmp_path / "results")
+    other = add("--spec", str(spec))
+    assert other.returncode != 0 and not (tmp_path / "results" / "tiny" / "good").exists()
+
+
 def test_the_run_records_the_gl_renderer_and_verify_names_a_different_one(finished, copy):
     query = (
         "import mujoco\n"

@@ -359,10 +359,10 @@ def read_submission(path: Path) -> tuple[Submission, dict[str, Any]]:
     return submission, raw
 
 
-def check_filable(run: Path, partial: bool = False) -> Coverage:
+def check_filable(run: Path, partial: bool = False, spec_path: Path | None = None) -> Coverage:
     """What the finished run in `run` covers; an error if it holds no episode, or is partial and `partial` is off.
 
-    The spec is the one the run names (run.json's `spec_path`), as `evabench verify` reads it.
+    The spec is `spec_path`, else the one the run names (run.json's `spec_path`), as `evabench verify` reads it.
     """
     from evabench.verify import load_run
 
@@ -373,7 +373,7 @@ def check_filable(run: Path, partial: bool = False) -> Coverage:
         raise UserError(f"{run}/run.json: not a run manifest (no spec_path)")
     if not records:
         raise UserError(f"{run}: holds no episodes, so there is no result to add")
-    coverage = plan_coverage(load_spec(Path(manifest["spec_path"])), manifest, records)
+    coverage = plan_coverage(load_spec(spec_path or Path(manifest["spec_path"])), manifest, records)
     if not coverage.complete and not partial:
         raise UserError(
             f"{run}: a partial run ({coverage.describe()}), not the whole spec, so it is not added: the leaderboard "
@@ -382,7 +382,8 @@ def check_filable(run: Path, partial: bool = False) -> Coverage:
     return coverage
 
 
-def add_result(run: Path, submission: Path, results: Path, *, partial: bool = False) -> Path:
+def add_result(run: Path, submission: Path, results: Path, *, partial: bool = False,
+               spec_path: Path | None = None) -> Path:  # fmt: skip
     """Copy a finished run (with its frames and feasibility labels) and its submission.yaml into
     `results/<spec name>/<name>/`.
 
@@ -398,7 +399,7 @@ def add_result(run: Path, submission: Path, results: Path, *, partial: bool = Fa
     for name in RUN_FILES:
         if not (run / name).is_file():
             raise UserError(f"{run}: not a finished run ({name} missing)")
-    check_filable(run, partial)
+    check_filable(run, partial, spec_path)
     spec_name = summary_spec_name(run / "summary.json")
     pattern = load_schema("spec.schema.json")["properties"]["name"]["pattern"]
     if spec_name is None or not re.fullmatch(pattern, spec_name):
