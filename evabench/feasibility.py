@@ -84,31 +84,49 @@ def check_label(line: dict[str, Any], where: str) -> None:
 def section(records: list[dict[str, Any]], labels: list[dict[str, Any]], oracle: dict[str, str],
             provenance: dict[str, Any]) -> dict[str, Any]:  # fmt: skip
     """summary.json's `feasibility`: per suite and variation, Best episodes, failures by label, and the
-    failure rate counting feasible failures only (Wilson 95% interval, as `records.rate`)."""
+    failure rate counting feasible failures only (Wilson 95% interval, as `records.rate`).
+
+    `suites` counts the spec's own Best episodes, as the summary's failure rates do. A spec with ablation arms
+    also gets `arms`: per suite, variation and search (`METHOD` for the spec's own, then each arm), the same
+    counts over that search's Best episodes.
+    """
+    from evabench.spec import METHOD
+
     by_key = {line["key"]: line for line in labels}
     suites: dict[str, dict[str, dict[str, Any]]] = {}
+    arms: dict[str, dict[str, dict[str, dict[str, Any]]]] = {}
     for r in records:
         if r["phase"] != "best":
             continue
-        entry = suites.setdefault(r["suite"], {}).setdefault(
-            r["variation"], {"episodes": 0, "failed": 0, FEASIBLE: 0, INFEASIBLE: 0, ERRORED: 0}
-        )
-        entry["episodes"] += 1
-        if not r["success"]:
-            entry["failed"] += 1
-            entry[by_key[r["key"]]["label"]] += 1
-    for kinds in suites.values():
-        for entry in kinds.values():
-            n, feasible = entry["episodes"], entry[FEASIBLE]
-            entry["failure_rate"] = feasible / n if n else None
-            entry["ci95"] = list(rec.wilson(feasible, n))
-    return {
+        entries = [arms.setdefault(r["suite"], {}).setdefault(r["variation"], {}).setdefault(
+            r.get("arm") or METHOD, _empty())]  # fmt: skip
+        if r.get("arm") is None:
+            entries.append(suites.setdefault(r["suite"], {}).setdefault(r["variation"], _empty()))
+        for entry in entries:
+            entry["episodes"] += 1
+            if not r["success"]:
+                entry["failed"] += 1
+                entry[by_key[r["key"]]["label"]] += 1
+    everything = [*(e for k in suites.values() for e in k.values()),
+                  *(e for k in arms.values() for v in k.values() for e in v.values())]  # fmt: skip
+    for entry in everything:
+        n, feasible = entry["episodes"], entry[FEASIBLE]
+        entry["failure_rate"] = feasible / n if n else None
+        entry["ci95"] = list(rec.wilson(feasible, n))
+    out = {
         "oracle": oracle,
         "labels": len(labels),
         "labels_sha256": labels_digest(labels),
         "suites": suites,
         "provenance": provenance,
     }
+    if any(r.get("arm") is not None for r in records):
+        out["arms"] = arms
+    return out
+
+
+def _empty() -> dict[str, Any]:
+    return {"episodes": 0, "failed": 0, FEASIBLE: 0, INFEASIBLE: 0, ERRORED: 0}
 
 
 def labels_digest(labels: list[dict[str, Any]]) -> str:

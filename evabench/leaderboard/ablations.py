@@ -43,6 +43,8 @@ class Row:
     entry: dict[str, Any]
     """The summary's arms entry of this search (see evabench.summary.arms_table)."""
     paper: dict[str, Any] | None = None
+    feasible: dict[str, Any] | None = None
+    """Its Best rate counting feasible failures only (the summary's `feasibility.arms`), where labelled."""
 
     @property
     def generations(self) -> float | None:
@@ -86,6 +88,11 @@ class Table:
     rows: list[Row] = field(default_factory=list)
     paper_source: dict[str, Any] | None = None
     paper_setting: str = ""
+
+    @property
+    def labelled(self) -> bool:
+        """Whether the oracle labelled its searches' Best failures (a column of feasible failures only)."""
+        return any(row.feasible for row in self.rows)
 
 
 def load_paper_ablations(folder: Path) -> list[dict[str, Any]]:
@@ -131,10 +138,12 @@ def ablation_tables(summary: dict[str, Any], spec: Spec, paper: list[dict[str, A
     if not arms or "arms" not in summary:
         return []
     reported = paper[0] if paper else None
+    labelled = summary.get("feasibility", {}).get("arms", {})
     method_row = {tid: _paper_row(reported, tid, None) for tid, _, _ in TABLES}
     out = []
     for suite, variations in summary["arms"].items():
         for variation, searches in variations.items():
+            feasible = labelled.get(suite, {}).get(variation, {})
             for tid, title, note in TABLES:
                 members = [name for name in searches if name in arms and table_of(arms[name], spec) == tid]
                 if not members:
@@ -144,11 +153,11 @@ def ablation_tables(summary: dict[str, Any], spec: Spec, paper: list[dict[str, A
                     table.paper_source, table.paper_setting = reported["source"], reported["setting"]
                 own = spec.protocol
                 table.rows.append(Row(METHOD, settings_text(own.optimized, own.early_stopping), searches[METHOD],
-                                      method_row[tid]))  # fmt: skip
+                                      method_row[tid], feasible.get(METHOD)))  # fmt: skip
                 for name in members:
                     arm = arms[name]
                     table.rows.append(Row(name, settings_text(arm.optimized, arm.early_stopping), searches[name],
-                                          _paper_row(reported, tid, arm.paper)))  # fmt: skip
+                                          _paper_row(reported, tid, arm.paper), feasible.get(name)))  # fmt: skip
                 if not any(row.paper for row in table.rows):
                     table.paper_source = None
                 out.append(table)

@@ -18,14 +18,26 @@ PAPER = REPO / "leaderboard" / "reported" / "ablations" / "eva-vla-ablations.jso
 
 
 @pytest.fixture(scope="module")
-def built(tmp_path_factory):
-    from evabench.leaderboard import build_site
-    from evabench.leaderboard.results import add_result
+def arms_run(tmp_path_factory):
     from evabench.run import run_benchmark
 
-    root = tmp_path_factory.mktemp("ablations")
-    run = root / "run"
+    run = tmp_path_factory.mktemp("ablations") / "run"
     run_benchmark(ARMS, GOOD, run, frames=False)
+    return run
+
+
+@pytest.fixture(scope="module")
+def built(arms_run):
+    records, page = site_of(arms_run)
+    return records, page
+
+
+def site_of(run):
+    """The policy page of `run` added to a leaderboard of its own, with the paper's ablations beside."""
+    from evabench.leaderboard import build_site
+    from evabench.leaderboard.results import add_result
+
+    root = run.parent
     board = root / "leaderboard"
     add_result(run, GOOD, board)
     (board / "reported" / "ablations").mkdir(parents=True)
@@ -109,3 +121,66 @@ def test_the_equal_budget_table_compares_random_search_with_the_method(built):
 def test_a_page_without_arms_has_no_ablation_section():
     page = (REPO / "site" / "policies" / "eva-libero-lite" / "visuomotor.html").read_text()
     assert 'id="ablations"' not in page
+
+
+@pytest.fixture(scope="module")
+def labelled(arms_run, tmp_path_factory):
+    """The arms run with every failed Best episode labelled, feasible and infeasible in turn (labels written
+    as `evabench feasibility` writes them; no oracle is run: what is tested is how they are counted and shown)."""
+    from types import SimpleNamespace
+
+    from evabench import feasibility as feas
+
+    run = tmp_path_factory.mktemp("labelled") / "run"
+    shutil.copytree(arms_run, run)
+    records = list(rec.read_records(run / "episodes.jsonl"))
+    oracle = {"name": "oracle", "sha256": "0" * 64}
+    labels = [
+        feas.label(r, oracle, SimpleNamespace(error=None, success=i % 2 == 0, steps=6, actions=[[0.0] * 7],
+                                              wall_seconds=0.1))
+        for i, r in enumerate(feas.best_failures(records))
+    ]  # fmt: skip
+    rec.write_sorted(run / feas.LABELS_FILE, labels)
+    summary = json.loads((run / "summary.json").read_text())
+    summary["feasibility"] = feas.section(records, labels, oracle, {"command": []})
+    (run / "summary.json").write_text(json.dumps(summary, indent=1, sort_keys=True) + "\n")
+    return records, {line["key"]: line["label"] for line in labels}, site_of(run)[1]
+
+
+def feasible_shown(best: list[dict], labels: dict[str, str]) -> str:
+    feasible = sum(labels.get(r["key"]) == "feasible" for r in best)
+    low, high = rec.wilson(feasible, len(best))
+    return f"{100 * feasible / len(best):.1f}% [{100 * low:.1f}–{100 * high:.1f}]"
+
+
+@pytest.mark.slow
+def test_the_feasibility_table_counts_the_specs_own_best_episodes_only(labelled):
+    records, labels, page = labelled
+    own = phase(records, None, "best")
+    arms_best = [r for r in records if r.get("arm") and r["phase"] == "best"]
+    assert own and arms_best and all(not r["success"] for r in own + arms_best)  # the tiny protocol always fails
+    (row,) = rows(page, "feasibility").values()
+    _, best, feasible_only, failed, feasible, infeasible, errored = row
+    assert best == shown(own).split("%")[0]  # this table gives the interval in its cells' titles
+    assert feasible_only == feasible_shown(own, labels).split("%")[0]
+    assert int(failed) == len(own)
+    assert int(feasible) == sum(labels[r["key"]] == "feasible" for r in own)
+    assert int(infeasible) == sum(labels[r["key"]] == "infeasible" for r in own)
+
+
+@pytest.mark.slow
+def test_each_searchs_best_feasible_failures_stand_beside_its_best_in_the_ablation_tables(labelled):
+    records, labels, page = labelled
+    step = rows(page, "ablation-step_size-libero_spatial-patch")
+    for name, arm in (("method", None), ("fixed-large", "fixed-large")):
+        best = phase(records, arm, "best")
+        assert step[name][1] == shown(best)
+        assert step[name][2] == feasible_shown(best, labels)
+    budget = rows(page, "ablation-budget-libero_spatial-patch")
+    assert budget["random-search"][5] == "—"  # random search has no Best phase, so nothing to label
+
+
+@pytest.mark.slow
+def test_an_unlabelled_result_has_no_feasible_column(built):
+    _, page = built
+    assert "Best, feasible failures only" not in page
