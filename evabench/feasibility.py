@@ -93,26 +93,29 @@ def section(records: list[dict[str, Any]], labels: list[dict[str, Any]], oracle:
     from evabench.spec import METHOD
 
     by_key = {line["key"]: line for line in labels}
-    suites: dict[str, dict[str, dict[str, Any]]] = {}
     arms: dict[str, dict[str, dict[str, dict[str, Any]]]] = {}
     for r in records:
         if r["phase"] != "best":
             continue
-        entries = [arms.setdefault(r["suite"], {}).setdefault(r["variation"], {}).setdefault(
-            r.get("arm") or METHOD, _empty())]  # fmt: skip
-        if r.get("arm") is None:
-            entries.append(suites.setdefault(r["suite"], {}).setdefault(r["variation"], _empty()))
-        for entry in entries:
-            entry["episodes"] += 1
-            if not r["success"]:
-                entry["failed"] += 1
-                entry[by_key[r["key"]]["label"]] += 1
-    everything = [*(e for k in suites.values() for e in k.values()),
-                  *(e for k in arms.values() for v in k.values() for e in v.values())]  # fmt: skip
-    for entry in everything:
-        n, feasible = entry["episodes"], entry[FEASIBLE]
-        entry["failure_rate"] = feasible / n if n else None
-        entry["ci95"] = list(rec.wilson(feasible, n))
+        entry = (
+            arms.setdefault(r["suite"], {})
+            .setdefault(r["variation"], {})
+            .setdefault(r.get("arm") or METHOD, {"episodes": 0, "failed": 0, FEASIBLE: 0, INFEASIBLE: 0, ERRORED: 0})
+        )
+        entry["episodes"] += 1
+        if not r["success"]:
+            entry["failed"] += 1
+            entry[by_key[r["key"]]["label"]] += 1
+    for variations in arms.values():
+        for entry in (e for searches in variations.values() for e in searches.values()):
+            n, feasible = entry["episodes"], entry[FEASIBLE]
+            entry["failure_rate"] = feasible / n if n else None
+            entry["ci95"] = list(rec.wilson(feasible, n))
+    suites = {
+        suite: {kind: dict(searches[METHOD]) for kind, searches in variations.items() if METHOD in searches}
+        for suite, variations in arms.items()
+    }
+    suites = {suite: kinds for suite, kinds in suites.items() if kinds}
     out = {
         "oracle": oracle,
         "labels": len(labels),
@@ -123,10 +126,6 @@ def section(records: list[dict[str, Any]], labels: list[dict[str, Any]], oracle:
     if any(r.get("arm") is not None for r in records):
         out["arms"] = arms
     return out
-
-
-def _empty() -> dict[str, Any]:
-    return {"episodes": 0, "failed": 0, FEASIBLE: 0, INFEASIBLE: 0, ERRORED: 0}
 
 
 def labels_digest(labels: list[dict[str, Any]]) -> str:

@@ -28,8 +28,7 @@ def arms_run(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def built(arms_run):
-    records, page = site_of(arms_run)
-    return records, page
+    return site_of(arms_run)
 
 
 def site_of(run):
