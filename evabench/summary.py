@@ -182,7 +182,7 @@ def provenance(
         "mujoco_gl": os.environ.get("MUJOCO_GL"),
         "gl": gl_strings(),
         "render": dataclasses.asdict(spec.render),
-        "machine": {"platform": platform.platform(), "cpu": _cpu(), "cpus": os.cpu_count(), "gpu": _gpu()},
+        "machine": {"platform": platform.platform(), "cpu": cpu_model(), "cpus": os.cpu_count(), "gpu": _gpu()},
         "executor": {"kind": executor, "workers": workers},
         "command": argv,
         "started": started.isoformat(timespec="seconds"),
@@ -203,7 +203,9 @@ def code_version() -> dict[str, Any]:
     return {"commit": commit.stdout.strip(), "dirty": bool(status.stdout.strip())}
 
 
-def _cpu() -> str:
+def cpu_model() -> str:
+    """The CPU's model name: llvmpipe and torch take other code paths on another model, so results differ in
+    their last digits (README, Reproducibility)."""
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
             if line.startswith("model name"):

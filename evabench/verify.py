@@ -8,7 +8,10 @@ and the feasibility labels where the run has them (feasibility.check_labels).
 Reproduction, on a sample: N recorded episodes, drawn deterministically from
 every phase, are run again from their records alone and compared: success,
 steps, the action-sequence hash and the end-effector path. For a policy that
-declares itself stochastic only outcomes are compared, against a tolerance.
+declares itself stochastic only outcomes are compared, against a tolerance;
+for a run recorded on another CPU model only outcomes are compared too, every
+one of them (llvmpipe and torch compute differently there, so the actions
+differ in their last digits and the paths drift), and verify says so.
 Up to N feasibility labels are re-run by their oracle too (feasibility.rerun_sample).
 """
 
@@ -27,6 +30,7 @@ import numpy as np
 from evabench import records as rec
 from evabench.errors import UserError, clip
 from evabench.seeding import derive_rng
+from evabench.summary import cpu_model
 
 STOCHASTIC_AGREEMENT = 0.8
 """Share of sampled episodes whose outcome must agree for a stochastic policy."""
@@ -41,6 +45,8 @@ class VerifyReport:
     """Feasibility labels re-run by the oracle (feasibility.rerun_sample)."""
     seconds_per_episode: float | None = None
     stochastic: bool = False
+    recorded_cpu: str | None = None
+    """The CPU model the run was recorded on, where it is not this machine's: then only outcomes are compared."""
 
     @property
     def ok(self) -> bool:
@@ -49,6 +55,14 @@ class VerifyReport:
         if self.stochastic:
             return self.agreement >= STOCHASTIC_AGREEMENT
         return all(r["agree"] for r in self.rows)
+
+    @property
+    def verdict(self) -> str:
+        if not self.ok:
+            return "NOT verified"
+        if self.recorded_cpu and self.rows and not all(all(r["same"].values()) for r in self.rows):
+            return "verified by outcome (recorded on another CPU model, where actions differ in their last digits)"
+        return "verified"
 
     @property
     def agreement(self) -> float:
@@ -192,7 +206,19 @@ def version_warnings(summary) -> list[str]:
             now = now_gl.get(key) if now_gl else None
             if recorded_gl.get(key) != now:
                 out.append(f"GL {key}: recorded '{recorded_gl.get(key)}', now '{now}' (images may differ bit for bit)")
+    recorded_cpu = other_cpu(summary)
+    if recorded_cpu:
+        out.append(
+            f"CPU: recorded on '{recorded_cpu}', verifying on '{cpu_model()}' (llvmpipe and torch compute differently "
+            "on another CPU model: actions may differ in their last digits, so only outcomes are compared)"
+        )
     return out
+
+
+def other_cpu(summary) -> str | None:
+    """The CPU model the summary was recorded on, where it is known and is not this machine's."""
+    recorded = summary["provenance"].get("machine", {}).get("cpu")
+    return recorded if recorded and recorded != cpu_model() else None
 
 
 def sample(records: list[dict[str, Any]], n: int, seed: int) -> list[dict[str, Any]]:
@@ -227,10 +253,12 @@ def verify_run(
     submission = load_submission(submission_path)
     report.problems += check_integrity(run, spec, submission, summary, manifest, records)
     report.warnings = version_warnings(summary)
+    report.recorded_cpu = other_cpu(summary)
     if n <= 0 or report.problems:
         return report
     worker = Worker(WorkerConfig(spec_path=spec.source, submission_path=submission.folder))
     report.stochastic = not worker.policy.interface.deterministic
+    outcome_only = report.stochastic or report.recorded_cpu is not None
     began = time.perf_counter()
     try:
         for record in sample(records, n, seed):
@@ -248,7 +276,7 @@ def verify_run(
                 "trajectory": len(again["eef"]) == len(record["eef"])
                 and np.allclose(again["eef"], record["eef"], atol=1e-4),
             }
-            agree = same["success"] if report.stochastic else all(same.values())
+            agree = same["success"] if outcome_only else all(same.values())
             report.rows.append({"key": record["key"], "recorded": record, "again": again, "same": same, "agree": agree})
     finally:
         worker.close()
@@ -263,13 +291,14 @@ def print_report(report: VerifyReport, run: Path) -> None:
         print(f"warning: {warning}")
     for problem in report.problems:
         print(f"TAMPERED: {problem}")
+    width = max([58] + [len(row["key"]) for row in report.rows] + [len(_label_key(row)) for row in report.label_rows])
     if report.rows:
-        print(f"{'episode':58s} {'success':>9s} {'steps':>9s} {'actions':>8s} {'path':>5s}")
+        print(f"{'episode':{width}s} {'success':>9s} {'steps':>9s} {'actions':>8s} {'path':>5s}")
         for row in report.rows:
             r, a, s = row["recorded"], row["again"], row["same"]
             mark = {True: "=", False: "!"}
             print(
-                f"{row['key']:58s} {str(r['success'])[0]}{mark[s['success']]}{str(a['success'])[0]:>7s} "
+                f"{row['key']:{width}s} {str(r['success'])[0]}{mark[s['success']]}{str(a['success'])[0]:>7s} "
                 f"{r['steps']:>4d}{mark[s['steps']]}{a['steps']:<4d} {mark[s['actions']]:>8s} "
                 f"{mark[s['trajectory']]:>5s}"
             )
@@ -280,9 +309,13 @@ def print_report(report: VerifyReport, run: Path) -> None:
                 f"(tolerance: at least {STOCHASTIC_AGREEMENT:.0%})"
             )
     if report.label_rows:
-        print(f"{'feasibility label re-run by the oracle':58s} {'success':>9s} {'steps':>9s} {'actions':>8s}")
+        print(f"{'feasibility label re-run by the oracle':{width}s} {'success':>9s} {'steps':>9s} {'actions':>8s}")
         for row in report.label_rows:
             mark = {k: "=" if v else "!" for k, v in row["same"].items()}
-            print(f"{row['key'] + ' (' + row['label'] + ')':58s} {mark['success']:>9s} {mark['steps']:>9s} "
+            print(f"{_label_key(row):{width}s} {mark['success']:>9s} {mark['steps']:>9s} "
                   f"{mark['actions_sha256']:>8s}")  # fmt: skip
-    print(f"{run}: {'verified' if report.ok else 'NOT verified'}")
+    print(f"{run}: {report.verdict}")
+
+
+def _label_key(row) -> str:
+    return f"{row['key']} ({row['label']})"

@@ -15,7 +15,6 @@ from pathlib import Path
 import pytest
 
 from evabench.leaderboard.results import check_result, load_specs, result_folders
-from evabench.summary import _cpu
 from evabench.verify import verify_run
 from tests.conftest import REPO
 
@@ -57,14 +56,7 @@ def test_a_committed_result_reproduces(folder: Path, trusted_specs):
     report = verify_run(folder, SAMPLE, spec_path=result.spec.source, submission_path=submission)
     assert report.problems == []
     assert len(report.rows) == SAMPLE
-    recorded_on = result.summary["provenance"]["machine"]["cpu"]
-    if recorded_on == _cpu():
-        disagreeing = [(row["key"], row["same"]) for row in report.rows if not row["agree"]]
-        assert disagreeing == []
-    else:
-        # Measured 2026-12-20: a result recorded on an Intel Xeon, re-run on an AMD EPYC with the same packages,
-        # differs in the visuomotor policy's first action by about 1e-4 (llvmpipe's and torch's CPU code paths
-        # differ by instruction set), so its trajectories drift apart. Bit-identity is a same-CPU promise (README,
-        # Reproducibility); on another CPU the sampled episodes must still run and end the same way.
-        changed = [(row["key"], row["same"]) for row in report.rows if not row["same"]["success"]]
-        assert changed == [], f"recorded on {recorded_on}, re-run on {_cpu()}"
+    # Measured 2026-12-20: a result recorded on an Intel Xeon, re-run on an AMD EPYC with the same packages,
+    # differs in the visuomotor policy's first action by about 1e-4, so its trajectories drift apart. Verify
+    # then compares outcomes only (README, Reproducibility); on the recording CPU model, everything.
+    assert report.ok, [(row["key"], row["same"]) for row in report.rows if not row["agree"]]

@@ -10,7 +10,7 @@ import pytest
 from evabench import records as rec
 from evabench.errors import UserError
 from evabench.run import run_benchmark
-from evabench.verify import sample, verify_run
+from evabench.verify import VerifyReport, sample, verify_run
 from tests.conftest import REPO
 from tests.test_run import GOOD, TINY
 
@@ -191,3 +191,43 @@ def test_the_run_records_the_gl_renderer_and_verify_names_a_different_one(finish
     assert report.ok, report.problems  # a warning, not a failure: the episodes may still agree
     expected = "GL version: recorded '4.5 (Compatibility Profile) Mesa 21.0.0', now"
     assert [w for w in report.warnings if w.startswith(expected)], report.warnings
+
+
+def recorded_on(run, cpu):
+    summary = json.loads((run / "summary.json").read_text())
+    summary["provenance"]["machine"]["cpu"] = cpu  # provenance is outside the digest, as the GL strings are
+    (run / "summary.json").write_text(json.dumps(summary))
+
+
+def test_a_run_recorded_on_another_cpu_model_is_named_and_compared_by_outcome(finished, copy, tmp_path, capsys):
+    from evabench.summary import cpu_model
+    from evabench.verify import print_report
+
+    here = verify_run(finished, 2)
+    assert here.recorded_cpu is None and not [w for w in here.warnings if w.startswith("CPU")]
+
+    recorded_on(copy, "Some Other CPU Model")
+    report = verify_run(copy, 3)
+    assert report.recorded_cpu == "Some Other CPU Model"
+    [warning] = [w for w in report.warnings if w.startswith("CPU")]
+    assert "'Some Other CPU Model'" in warning and f"'{cpu_model()}'" in warning
+    assert report.ok and report.verdict == "verified"  # the same episodes still agree bit for bit here
+
+    # Actions that differ (another gain stands in for another CPU's arithmetic): compared by outcome only there,
+    # and the same difference fails on the recording CPU model.
+    sub = tmp_path / "weaker"
+    sub.mkdir()
+    text = (GOOD / "submission.yaml").read_text().replace("name: good", "name: weaker")
+    (sub / "submission.yaml").write_text(text.replace("gain: 4.0", "gain: 3.5"))
+    elsewhere = verify_run(copy, 6, submission_path=sub)
+    assert not any(r["same"]["actions"] for r in elsewhere.rows)
+    assert all(r["same"]["success"] and r["agree"] for r in elsewhere.rows)  # the toy's 6-step episodes all fail
+    assert elsewhere.ok
+    print_report(elsewhere, copy)
+    assert "verified by outcome (recorded on another CPU model" in capsys.readouterr().out
+    same_cpu = verify_run(finished, 6, submission_path=sub)
+    assert not same_cpu.ok and not any(r["agree"] for r in same_cpu.rows)
+
+    # On another CPU model an outcome that changed still fails, as it does for a stochastic policy.
+    changed = dict(elsewhere.rows[0], same=dict(elsewhere.rows[0]["same"], success=False), agree=False)
+    assert not VerifyReport(rows=[changed] + elsewhere.rows[1:], recorded_cpu="Some Other CPU Model").ok
