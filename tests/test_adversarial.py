@@ -103,8 +103,18 @@ def test_under_a_patch_the_oracle_demonstrates_its_clean_trajectory(tmp_path):
         assert json.loads(a["demo"].attrs["applied"])["image_sha256"] == load_spec(TINY).variations["patch"].sha256
         np.testing.assert_array_equal(a["demo/actions"][()], b["demo/actions"][()])
         np.testing.assert_array_equal(a["demo/states"][()], b["demo/states"][()])  # the patch is visual only
+        steps = {"patch": len(a["demo/actions"]), "clean": len(b["demo/actions"])}
     names = sorted(p.name for p in (tmp_path / "patched").glob("*_demo.hdf5"))
     assert len(names) == 1 and names[0].endswith("_patch_demo.hdf5")
+
+    # What a training on both folders reports it saw (train.json): the init states per suite, and the mix.
+    from evabench.policies.visuomotor.train import load_demos
+
+    seen = load_demos([tmp_path / "patched", tmp_path / "clean"], cameras=()).data_summary()
+    assert seen == {
+        "init_states": {"libero_spatial": [5]},
+        "mix": {v: {"demos": 1, "steps": n, "failed": 0} for v, n in sorted(steps.items())},
+    }
 
 
 @pytest.mark.slow

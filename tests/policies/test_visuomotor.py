@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import json
 
 import numpy as np
 import pytest
@@ -56,7 +57,7 @@ def test_downsample_is_the_rounded_block_mean():
         downsample(images, 4)
 
 
-def test_training_writes_a_runnable_submission(trained):
+def test_training_writes_a_runnable_submission(trained, demo_folder):
     from evabench.submission import load_submission
 
     weights, out = trained
@@ -67,6 +68,15 @@ def test_training_writes_a_runnable_submission(trained):
     assert [int(r["epoch"]) for r in rows] == [1, 2, 3]
     # the network fits its data: the training loss falls
     assert float(rows[-1]["train_loss"]) < float(rows[0]["train_loss"])
+    import h5py
+
+    demo_successes = 0
+    for path in demo_folder.glob("*_demo.hdf5"):
+        with h5py.File(path, "r") as f:
+            demo_successes += sum(bool(f["data"][name].attrs["success"]) for name in f["data"])
+    recorded = json.loads((out / "train.json").read_text())
+    assert recorded["init_states"] == {"libero_object": [5, 6]}  # the demo plan's, for the hold-out check
+    assert recorded["mix"] == {"clean": {"demos": 2, "steps": recorded["steps"], "failed": 2 - demo_successes}}
     submission = load_submission(out)  # checks the weights' sha256
     assert submission.cameras == (Camera("agentview", 32, 32), Camera("wrist", 32, 32))
     assert not submission.privileged

@@ -10,7 +10,8 @@ cross-entropy on the gripper (closed or open). Images are shifted by up to
 The folder gets `policy.pt` (weights, model configuration, normalization)
 after every epoch, `checkpoint.pt` (optimizer and epoch, to resume a killed
 training exactly), `train_log.csv` and `loss.svg` (the loss curves) and
-`train.json` (the options, the data's sha256, the time taken). The same data,
+`train.json` (the options, the data's sha256, the init states and the mix of
+variations trained on, the time taken). The same data,
 options and seed give the same weights on the same machine: every random draw
 comes from the seed, and torch runs deterministic kernels on a fixed number of
 threads.
@@ -26,7 +27,7 @@ import os
 import sys
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -74,9 +75,27 @@ class Demos:
     files: list[Path]
     camera_size: int
     """The size the images were rendered at."""
+    episodes: list[dict] = field(default_factory=list)
+    """Per demo loaded: its suite, task, init state, variation (None for a clean one), steps and success."""
 
     def __len__(self) -> int:
         return len(self.actions)
+
+    def data_summary(self) -> dict:
+        """What the weights were trained on: the init states seen per suite (for the hold-out check) and the
+        mix, demos and steps per variation."""
+        inits: dict[str, set[int]] = {}
+        mix: dict[str, dict[str, int]] = {}
+        for e in self.episodes:
+            inits.setdefault(e["suite"], set()).add(e["init"])
+            share = mix.setdefault(e["variation"] or "clean", {"demos": 0, "steps": 0, "failed": 0})
+            share["demos"] += 1
+            share["steps"] += e["steps"]
+            share["failed"] += not e["success"]
+        return {
+            "init_states": {suite: sorted(v) for suite, v in sorted(inits.items())},
+            "mix": dict(sorted(mix.items())),
+        }
 
 
 def load_demos(
@@ -93,12 +112,14 @@ def load_demos(
         raise UserError(f"no demonstration files (*_demo.hdf5) in {', '.join(map(str, folders))}")
     images: dict[str, list[np.ndarray]] = {c: [] for c in cameras}
     proprio, actions, instruction, demo_index = [], [], [], []
+    episodes: list[dict] = []
     instructions: list[str] = []
     sizes: set[int] = set()
     count = 0
     for path in files:
         with h5py.File(path, "r") as f:
-            text = json.loads(f["data"].attrs["problem_info"])["language_instruction"]
+            problem = json.loads(f["data"].attrs["problem_info"])
+            text = problem["language_instruction"]
             if text not in instructions:
                 instructions.append(text)
             for name in sorted(f["data"], key=lambda k: int(k.split("_")[1])):
@@ -127,6 +148,11 @@ def load_demos(
                 instruction.append(np.full(n, instructions.index(text)))
                 demo_index.append(np.full(n, count))
                 count += 1
+                episodes.append({
+                    "suite": problem.get("suite") or "unrecorded", "task": int(demo.attrs["task"]),
+                    "init": int(demo.attrs["init"]), "variation": demo.attrs.get("variation") or None,
+                    "steps": n, "success": bool(demo.attrs["success"]),
+                })  # fmt: skip
     return Demos(
         images={c: np.concatenate(v) for c, v in images.items()},
         proprio=np.concatenate(proprio).astype(np.float32),
@@ -135,7 +161,8 @@ def load_demos(
         instructions=instructions,
         demo=np.concatenate(demo_index),
         files=files,
-        camera_size=sizes.pop() if len(sizes) == 1 else _mixed(sizes),
+        camera_size=sizes.pop() if len(sizes) == 1 else _mixed(sizes) if sizes else 0,  # 0: no camera
+        episodes=episodes,
     )
 
 
@@ -286,6 +313,7 @@ def train(
                 "data_sha256": data_sha,
                 "steps": len(demos),
                 "demos": int(demos.demo.max()) + 1,
+                **demos.data_summary(),
                 "train_config": asdict(config),
                 "init": str(init) if init else None,
                 "torch": torch.__version__,
