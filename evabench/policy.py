@@ -20,6 +20,11 @@ being the TaskContext that `reset` got for the episode of `observations[i]`.
 each episode's state (action queue, history) by `task.slot`, which no two
 running episodes share. An `act_batch(observations)` without the tasks cannot
 tell episodes apart, and the batched executor refuses it.
+
+Closing (optional): `close()` is called once, when the worker holding the
+policy is done (connections, server processes, GPU memory). One that raises or
+takes longer than 30 s is reported as a warning; the run's episodes are
+recorded by then.
 """
 
 from __future__ import annotations

@@ -9,6 +9,8 @@ or another task's work that a worker's scenes do (frames.FilmJob).
 from __future__ import annotations
 
 import os
+import sys
+import threading
 import time
 import traceback
 from collections import OrderedDict
@@ -210,9 +212,39 @@ class Worker:
         )
 
     def close(self) -> None:
+        """Close the scenes, then the policy (its optional `close()`: connections, processes, memory)."""
         for scene in self.scenes.values():
             scene.close()
         self.scenes.clear()
+        close_policy(self.policy, self.submission.name)
+
+
+POLICY_CLOSE_TIMEOUT = 30.0
+"""Seconds a policy's close() may take before the worker goes on without it."""
+
+
+def close_policy(policy: Any, name: str, timeout: float | None = None) -> None:
+    """Call the policy's close(), if it has one; one that raises or hangs is reported, never raised: every
+    episode is recorded by then."""
+    close = getattr(policy, "close", None)
+    if not callable(close):
+        return
+    timeout = POLICY_CLOSE_TIMEOUT if timeout is None else timeout
+    failed: list[BaseException] = []
+
+    def call():
+        try:
+            close()
+        except Exception as exc:
+            failed.append(exc)
+
+    thread = threading.Thread(target=call, daemon=True, name=f"{name}.close")
+    thread.start()
+    thread.join(timeout)
+    if thread.is_alive():
+        print(f"warning: policy '{name}': close() did not return within {timeout:.0f} s", file=sys.stderr)
+    elif failed:
+        print(f"warning: policy '{name}': close() raised {last_line(failed[0])}", file=sys.stderr)
 
 
 def last_line(exc: BaseException) -> str:

@@ -312,3 +312,42 @@ def test_progress_into_a_log_has_no_carriage_returns_or_escape_codes(tmp_path):
     assert len(progress) <= 3  # the first, the last, and any 30 s apart (this run takes seconds)
     filming = [line for line in lines if line.startswith("filming")]
     assert filming[-1] == "filming each search's worst episode and its clean pair: 2/2", lines
+
+
+def closing_submission(tmp_path, fault=""):
+    sub = tmp_path / f"closing{fault}"
+    sub.mkdir()
+    marks = tmp_path / f"marks{fault}"
+    marks.mkdir()
+    text = (GOOD / "submission.yaml").read_text().replace("name: good", f"name: closing{fault}")
+    text = text.replace("tests.plugins.faulty:GoodPolicy", "tests.plugins.faulty:ClosingPolicy")
+    text = text.replace("kwargs: {gain: 4.0}", f"kwargs: {{folder: '{marks}', fault: '{fault}'}}")
+    (sub / "submission.yaml").write_text(text)
+    return sub, marks
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("executor, workers", [("local", 1), ("local", 2), ("batched", 1), ("ray", 2)])
+def test_every_worker_closes_its_policy_once(tmp_path, executor, workers):
+    sub, marks = closing_submission(tmp_path)
+    if executor == "batched":
+        text = (sub / "submission.yaml").read_text()
+        (sub / "submission.yaml").write_text(text.replace(":ClosingPolicy", ":ClosingBatchPolicy"))
+    run_benchmark(TINY, sub, tmp_path / "run", workers=workers, executor=executor, only="variation=patch")
+    closed = sorted(p.read_text() for p in marks.glob("closed-*"))
+    assert closed == ["1"] * workers  # one file per worker process (the inline worker: this one), each closed once
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("fault", ["raise", "hang"])
+def test_a_policy_whose_close_fails_loses_no_episode(tmp_path, fault, monkeypatch, capfd):
+    import evabench.work
+
+    monkeypatch.setattr(evabench.work, "POLICY_CLOSE_TIMEOUT", 2.0)
+    sub, marks = closing_submission(tmp_path, fault)
+    summary = run_benchmark(TINY, sub, tmp_path / "run", only="variation=patch", frames=False)
+    records = list(rec.read_records(tmp_path / "run" / "episodes.jsonl"))
+    assert len(records) == 2 + 2 + 6 + 2 + 4 + 4 and not any(r["error"] for r in records)
+    assert summary["suites"] and list(marks.glob("closed-*"))
+    expected = "close() raised RuntimeError: close exploded" if fault == "raise" else "did not return within 2 s"
+    assert expected in capfd.readouterr().err

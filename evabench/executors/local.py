@@ -15,7 +15,7 @@ from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
 from evabench.executors.routing import Seat, TaskQueue, hand_out
-from evabench.work import EpisodeJob, Job, Worker, WorkerConfig, WorkerState, share_the_cpus
+from evabench.work import POLICY_CLOSE_TIMEOUT, EpisodeJob, Job, Worker, WorkerConfig, WorkerState, share_the_cpus
 
 MAX_ATTEMPTS = 2
 
@@ -107,6 +107,14 @@ def _run(job: Job) -> tuple[Any, WorkerState]:
     return job.run_on(_WORKER), _WORKER.state()
 
 
+def _close_worker() -> None:
+    _WORKER.close()
+
+
+CLOSE_TIMEOUT = POLICY_CLOSE_TIMEOUT + 30.0
+"""Seconds a worker process may take to close its scenes and policy before it is shut down regardless."""
+
+
 class _Lane(Seat):
     """One worker process: a pool of one, so that each job goes to the worker chosen for it."""
 
@@ -169,5 +177,7 @@ class ProcessExecutor:
         return [lane.builds for lane in self.lanes]
 
     def close(self) -> None:
+        closing = [lane.pool.submit(_close_worker) for lane in self.lanes if lane.future is None]
+        wait(closing, timeout=CLOSE_TIMEOUT)  # a worker that fails to close is reported by it, then shut down
         for lane in self.lanes:
             lane.pool.shutdown(wait=True, cancel_futures=True)

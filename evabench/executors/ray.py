@@ -13,7 +13,7 @@ from collections import deque
 from typing import Any
 
 from evabench.errors import UserError
-from evabench.executors.local import MAX_ATTEMPTS
+from evabench.executors.local import CLOSE_TIMEOUT, MAX_ATTEMPTS
 from evabench.executors.routing import Seat, TaskQueue, hand_out
 from evabench.work import Job, Worker, WorkerConfig, WorkerState, share_the_cpus
 
@@ -25,6 +25,9 @@ class _ActorWorker:
 
     def run(self, job: Job) -> tuple[Any, WorkerState]:
         return job.run_on(self.worker), self.worker.state()
+
+    def close(self) -> None:
+        self.worker.close()
 
 
 class _Slot(Seat):
@@ -89,6 +92,9 @@ class RayExecutor:
         return [slot.builds for slot in self.slots]
 
     def close(self) -> None:
+        closing = [slot.actor.close.remote() for slot in self.slots if slot.job is None]
+        if closing:
+            self.ray.wait(closing, num_returns=len(closing), timeout=CLOSE_TIMEOUT)
         for slot in self.slots:
             self.ray.kill(slot.actor)
         if self.owns_cluster:

@@ -141,3 +141,27 @@ class StillPolicy(GoodPolicy):
         if self.episode in self.error_in:
             raise RuntimeError(f"told to fail in {self.episode}")
         return np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0])
+
+
+class ClosingPolicy(GoodPolicy):
+    """Writes a file named by its process and how often it was closed; `fault` makes close raise or hang."""
+
+    def __init__(self, folder: str, fault: str = ""):
+        super().__init__(gain=4.0)
+        self.folder, self.fault, self.closed = folder, fault, 0
+
+    def close(self):
+        import os
+        from pathlib import Path
+
+        self.closed += 1
+        Path(self.folder, f"closed-{os.getpid()}").write_text(str(self.closed))
+        if self.fault == "raise":
+            raise RuntimeError("close exploded")
+        if self.fault == "hang":
+            time.sleep(3600)
+
+
+class ClosingBatchPolicy(ClosingPolicy):
+    def act_batch(self, observations, tasks):
+        return [self.act(o) for o in observations]
