@@ -312,6 +312,30 @@ def label_run(
     return summary
 
 
+def carry_over(run: Path, records: list[dict[str, Any]], summary: dict[str, Any]) -> str | None:
+    """For `run --resume` of a labelled run: put the `feasibility` section back into the new `summary`, recomputed
+    from the labels in feasibility.jsonl, where they still label every failed Best episode (the previous
+    labelling's oracle and provenance kept). Returns why it could not, where it could not; the labels are
+    kept either way, and `evabench feasibility` labels what is missing."""
+    path, previous = run / LABELS_FILE, run / "summary.json"
+    if not path.exists():
+        return None
+    try:
+        recorded = json.loads(previous.read_text()).get("feasibility")
+    except (OSError, ValueError):
+        recorded = None
+    labels, problems = read_labels(path)
+    by_key = {r["key"]: r for r in records}
+    problems += [p for line in labels for p in label_problems(line, by_key, f"{LABELS_FILE}: {line['key']}")]
+    missing = {r["key"] for r in best_failures(records)} - {line["key"] for line in labels}
+    if recorded is None or problems or missing:
+        why = problems[0] if problems else f"{len(missing)} failed Best episodes unlabelled" if missing else (
+            "labelling was not finished")  # fmt: skip
+        return f"{run}: no feasibility section ({why}); {LABELS_FILE} is kept: label the rest with evabench feasibility"
+    summary["feasibility"] = section(records, labels, recorded["oracle"], recorded["provenance"])
+    return None
+
+
 def rerun_sample(run: Path, spec, summary: dict[str, Any], records: list[dict[str, Any]], n: int, seed: int):
     """Up to `n` labels the oracle ran, drawn reproducibly for `seed`, run again by the oracle that made them
     (the one at the summary's `oracle_path`, else submissions/oracle, if its identity matches); returns rows

@@ -618,6 +618,12 @@ def run_benchmark(
             summary["frames"] = _film(out, records, summary, pool, progress)
         if progress:
             print(f"scenes built per worker: {', '.join(str(n) for n in pool.builds())}")
+        if resume:  # a labelled run keeps its labels' section where they still cover its failed Best episodes
+            from evabench.feasibility import carry_over
+
+            note = carry_over(out, records, summary)
+            if note:
+                print(f"note: {note}")
     except KeyboardInterrupt:
         raise UserError(f"interrupted; {out} keeps every finished episode: continue with --resume") from None
     finally:

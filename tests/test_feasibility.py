@@ -384,3 +384,31 @@ def _digest_of(labels: list[dict]) -> str:
     return hashlib.sha256(
         "\n".join(line["digest"] for line in sorted(labels, key=lambda x: x["key"])).encode()
     ).hexdigest()
+
+
+def test_resuming_a_labelled_run_keeps_its_labels_section(feasible, tmp_path, capsys):
+    from evabench.feasibility import label_run
+    from evabench.run import run_benchmark
+    from evabench.verify import verify_run
+
+    run = tmp_path / "run"
+    shutil.copytree(feasible, run)
+    before = json.loads((run / "summary.json").read_text())["feasibility"]
+    summary = run_benchmark(FEASIBLE, STILL_ERRING, run, resume=True, frames=False)
+    assert summary["feasibility"] == before
+    assert json.loads((run / "summary.json").read_text())["feasibility"] == before
+    assert verify_run(run, 0).problems == []
+
+    # One label lost: the section cannot stand, the run says why, and the other labels stay for the relabelling.
+    kept = (run / "feasibility.jsonl").read_text().splitlines(keepends=True)[1:]
+    (run / "feasibility.jsonl").write_text("".join(kept))
+    capsys.readouterr()
+    summary = run_benchmark(FEASIBLE, STILL_ERRING, run, resume=True, frames=False)
+    assert "feasibility" not in summary
+    assert "no feasibility section (1 failed Best episodes unlabelled)" in capsys.readouterr().out
+    assert (run / "feasibility.jsonl").read_text() == "".join(kept)
+    again = label_run(run, ORACLE)["feasibility"]
+    for changed in ("provenance", "labels_sha256"):  # a new labelling, and the relabelled line's wall time
+        again.pop(changed), before.pop(changed)
+    assert again == before
+    assert comparable(lines(run / "feasibility.jsonl")) == comparable(lines(feasible / "feasibility.jsonl"))
