@@ -40,6 +40,7 @@ import sys
 import time
 from collections.abc import Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -466,6 +467,7 @@ def collect(plan: DemoPlan, folder: Path, *, workers: int = 1, stream=sys.stderr
     stream.write(f"{plan.suite}: {total} episodes planned, {done} already in {folder}\n")
     ran = False
     collector, pool = None, None
+    deaths: dict[str, int] = {}  # per episode file: worker deaths while it was running
     try:
         while todo:
             ran = True
@@ -482,12 +484,18 @@ def collect(plan: DemoPlan, folder: Path, *, workers: int = 1, stream=sys.stderr
                     plan_json = json.dumps(plan.to_json())
                     pool = ProcessPoolExecutor(workers, mp_context=context, initializer=_init_worker,
                                                initargs=(plan_json,))  # fmt: skip
-                running: set[Future] = {pool.submit(_collect, job, str(folder)) for job in todo}
-                while running:
-                    finished, running = wait(running, return_when=FIRST_COMPLETED)
-                    for future in finished:
-                        record = future.result()
-                        progress.update({"phase": phase, "success": record["success"]})
+                running: dict[Future, DemoJob] = {pool.submit(_collect, job, str(folder)): job for job in todo}
+                try:
+                    while running:
+                        finished, _ = wait(running, return_when=FIRST_COMPLETED)
+                        for future in finished:
+                            record = future.result()  # a dead worker: BrokenProcessPool, the job still running
+                            running.pop(future)
+                            progress.update({"phase": phase, "success": record["success"]})
+                except BrokenProcessPool:
+                    pool.shutdown(wait=False, cancel_futures=True)
+                    pool = None
+                    _worker_died(running.values(), deaths, stream)
             todo = next_wave(plan, folder, not_done(plan, folder))
     finally:
         if collector is not None:
@@ -497,6 +505,24 @@ def collect(plan: DemoPlan, folder: Path, *, workers: int = 1, stream=sys.stderr
     if ran:
         progress.finish()
     return merge(plan, folder)
+
+
+MAX_DEATHS = 2
+"""Worker deaths an episode may be running in before the collection stops with its name."""
+
+
+def _worker_died(running, deaths: dict[str, int], stream) -> None:
+    """A worker process died (a crash in native code, killed, out of memory): the episodes it may have been
+    running count one death each and are run again by fresh workers; one at MAX_DEATHS stops the collection
+    (what is collected stays, and running the command again carries on)."""
+    names = sorted(job.file for job in running)
+    for name in names:
+        deaths[name] = deaths.get(name, 0) + 1
+    stream.write(f"\na worker process died; running {', '.join(names) or 'nothing'} again with fresh workers\n")
+    given_up = [name for name in names if deaths[name] >= MAX_DEATHS]
+    if given_up:
+        raise UserError(f"{given_up[0]}: its worker process died {MAX_DEATHS} times while running it; "
+                        "the episodes collected so far are kept")  # fmt: skip
 
 
 def merge(plan: DemoPlan, folder: Path) -> list[Path]:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import json
 
 import h5py
@@ -203,3 +204,38 @@ def test_parse_range():
     assert demos.parse_range("0-3,7", "--tasks") == (0, 1, 2, 3, 7)
     with pytest.raises(UserError, match="--tasks"):
         demos.parse_range("a", "--tasks")
+
+
+def dying_learner(tmp_path, entry: str, kwargs: str):
+    sub = tmp_path / "learner"
+    sub.mkdir()
+    text = (TOY_LEARNER / "submission.yaml").read_text().replace("name: good", "name: learner")
+    text = text.replace("tests.plugins.faulty:GoodPolicy", f"tests.plugins.faulty:{entry}")
+    (sub / "submission.yaml").write_text(text.replace("kwargs: {gain: 4.0}", f"kwargs: {kwargs}"))
+    return sub
+
+
+@pytest.mark.slow
+def test_a_worker_that_dies_is_replaced_and_its_episode_collected_as_if_it_had_not(tmp_path):
+    marker = tmp_path / "died"
+    sub = dying_learner(tmp_path, "DyingPolicy", f"{{marker: '{marker}'}}")
+    plan = tiny_plan(inits=(3, 4), cameras=(), learner=str(sub))
+    log = io.StringIO()
+    demos.collect(plan, tmp_path / "two", workers=2, stream=log)
+    assert marker.exists() and "a worker process died" in log.getvalue()
+    demos.collect(plan, tmp_path / "inline")  # the marker is there now: nobody dies
+    for init in (3, 4):
+        name = demos.episode_name(1, init)
+        with (
+            h5py.File(tmp_path / "two" / demos.EPISODES_DIR / name, "r") as a,
+            h5py.File(tmp_path / "inline" / demos.EPISODES_DIR / name, "r") as b,
+        ):
+            np.testing.assert_array_equal(a["demo/executed_actions"][()], b["demo/executed_actions"][()])
+            np.testing.assert_array_equal(a["demo/states"][()], b["demo/states"][()])
+
+
+@pytest.mark.slow
+def test_an_episode_that_kills_every_worker_stops_the_collection_by_name(tmp_path):
+    plan = tiny_plan(inits=(3,), cameras=(), learner=str(dying_learner(tmp_path, "KillingPolicy", "{}")))
+    with pytest.raises(UserError, match=f"{demos.episode_name(1, 3)}: its worker process died 2 times"):
+        demos.collect(plan, tmp_path / "out", workers=2)

@@ -165,3 +165,12 @@ class ClosingPolicy(GoodPolicy):
 class ClosingBatchPolicy(ClosingPolicy):
     def act_batch(self, observations, tasks):
         return [self.act(o) for o in observations]
+
+
+class KillingPolicy(GoodPolicy):
+    """Kills its process every time it acts."""
+
+    def act(self, observation):
+        import os
+
+        os._exit(3)
