@@ -10,6 +10,7 @@ re-committed.
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pytest
@@ -60,3 +61,28 @@ def test_a_committed_result_reproduces(folder: Path, trusted_specs):
     # differs in the visuomotor policy's first action by about 1e-4, so its trajectories drift apart. Verify
     # then compares outcomes only (README, Reproducibility); on the recording CPU model, everything.
     assert report.ok, [(row["key"], row["same"]) for row in report.rows if not row["agree"]]
+
+
+def test_no_policy_is_evaluated_on_an_init_state_it_was_trained_on(trusted_specs):
+    """The hold-out, over what is committed. A trained submission's train.json names the init states it saw per
+    suite; none may be evaluated by a committed result of it, nor of its baseline (the before/after compares the
+    two on the baseline's specs)."""
+    import yaml
+
+    checked = []
+    for folder in sorted(p for p in (REPO / "submissions").iterdir() if (p / "train.json").is_file()):
+        seen = json.loads((folder / "train.json").read_text()).get("init_states")
+        if seen is None:  # trained before train.json recorded them (2026-12-20)
+            continue
+        baseline = yaml.safe_load((folder / "submission.yaml").read_text()).get("baseline")
+        for result_folder in (f for f in COMMITTED if f.name in (folder.name, baseline)):
+            result, problems = check_result(result_folder, trusted_specs)
+            assert problems == []
+            for suite in result.spec.suites:
+                overlap = sorted(set(seen.get(suite.name, ())) & set(suite.init_states))
+                assert overlap == [], (
+                    f"{folder.name} trained on {suite.name} init states {overlap}, "
+                    f"which {label(result_folder)} evaluates"
+                )
+            checked.append((folder.name, label(result_folder)))
+    assert len([c for c in checked if c[0] == "visuomotor-at"]) >= 3, checked  # its baseline's lite results
