@@ -1,7 +1,9 @@
 """Continuing a killed run: the run's manifest, and reading back what was recorded.
 
 A run folder holds `run.json` (the resolved spec and submission it was started
-with) beside `episodes.jsonl`. On `--resume` the spec and submission must be
+with) beside `episodes.jsonl`, and `sessions.jsonl`, one line per `evabench run`
+that recorded into it (when, on which machine and GL renderer, from which
+commit, after how many episodes), so that a run resumed elsewhere says so. On `--resume` the spec and submission must be
 unchanged (the difference is named otherwise), a torn last line (the run died
 while writing it) is dropped, and every other line must pass its schema and
 digest. The recorded episodes are then handed to the drivers, which replay them
@@ -22,6 +24,7 @@ from evabench import records as rec
 from evabench.errors import UserError
 
 MANIFEST = "run.json"
+SESSIONS = "sessions.jsonl"
 
 
 def manifest(spec, submission, only: str | None) -> dict[str, Any]:
@@ -50,6 +53,43 @@ def write_manifest(out: Path, data: dict[str, Any]) -> None:
     tmp = out / (MANIFEST + ".tmp")
     tmp.write_text(json.dumps(data, indent=1, sort_keys=True) + "\n")
     os.replace(tmp, out / MANIFEST)
+
+
+def begin_session(out: Path, episodes_before: int, started, git: dict[str, Any]) -> list[dict[str, Any]]:
+    """Record that this invocation records into the run `out`; returns every session, the earliest first.
+
+    A run folder made before sessions were recorded, resumed now, gets a first line saying its earlier
+    episodes came from a session nobody recorded.
+    """
+    from evabench.render import gl_strings
+    from evabench.summary import machine
+
+    path = out / SESSIONS
+    sessions = []
+    if path.exists():
+        for line in path.read_text().splitlines(keepends=True):
+            if line.endswith("\n"):  # a torn last line (killed while writing it) is not a session
+                sessions.append(json.loads(line))
+    if episodes_before and not sessions:
+        sessions.append({"episodes_before": 0, "unrecorded": True})
+    sessions.append({
+        "started": started.isoformat(timespec="seconds"),
+        "episodes_before": episodes_before,
+        "git": git,
+        "machine": machine(),
+        "gl": gl_strings(),
+    })  # fmt: skip
+    text = "".join(json.dumps(s, sort_keys=True) + "\n" for s in sessions)
+    tmp = out / (SESSIONS + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+    return sessions
+
+
+def other_cpus(sessions: list[dict[str, Any]], here: str) -> list[str]:
+    """The CPU models of the recorded sessions that are not `here`, in the order they first ran."""
+    seen = [s["machine"]["cpu"] for s in sessions if s.get("machine", {}).get("cpu")]
+    return [cpu for i, cpu in enumerate(seen) if cpu != here and cpu not in seen[:i]]
 
 
 def check_unchanged(out: Path, now: dict[str, Any]) -> None:

@@ -587,6 +587,18 @@ def run_benchmark(
         except OSError as exc:
             pool.close()
             raise UserError(f"cannot write the run folder {out}: {exc.strerror or exc}") from None
+    sessions = resuming.begin_session(out, len(done), started, code)
+    if resume:
+        from evabench.summary import cpu_model
+
+        elsewhere = resuming.other_cpus(sessions[:-1], cpu_model())
+        if elsewhere:
+            print(
+                f"warning: {out} was recorded so far on {' and '.join(repr(c) for c in elsewhere)}, and this machine "
+                f"is {cpu_model()!r}: its episodes may differ from theirs in their last digits, and `evabench "
+                "verify` will compare outcomes only",
+                file=sys.stderr,
+            )
     campaign = Campaign(spec, selection, done=done)
     total = campaign.upper_bound()
     if progress:
@@ -612,7 +624,11 @@ def run_benchmark(
                 display.finish()
         rec.write_sorted(episodes_path, records)
         summary = summarize(
-            records, spec, submission, campaign.logs, provenance(spec, argv or [], started, executor, workers, code)
+            records,
+            spec,
+            submission,
+            campaign.logs,
+            provenance(spec, argv or [], started, executor, workers, code, sessions),
         )
         if frames and campaign.logs:
             summary["frames"] = _film(out, records, summary, pool, progress)

@@ -161,9 +161,19 @@ def records_digest(records: list[dict[str, Any]]) -> str:
 
 
 def provenance(
-    spec, argv: list[str], started: dt.datetime, executor: str, workers: int, git: dict[str, Any]
+    spec,
+    argv: list[str],
+    started: dt.datetime,
+    executor: str,
+    workers: int,
+    git: dict[str, Any],
+    sessions: list[dict[str, Any]] | None = None,
 ) -> dict[str, Any]:
-    """Where and with what a run ran; `git` is `code_version()` taken when the run began."""
+    """Where and with what a run ran; `git` is `code_version()` taken when this invocation began.
+
+    `sessions` (resume.begin_session) lists every invocation that recorded into the run, this one last:
+    the rest of the provenance describes this one.
+    """
     from evabench.render import gl_strings
 
     versions = {}
@@ -182,12 +192,16 @@ def provenance(
         "mujoco_gl": os.environ.get("MUJOCO_GL"),
         "gl": gl_strings(),
         "render": dataclasses.asdict(spec.render),
-        "machine": {"platform": platform.platform(), "cpu": cpu_model(), "cpus": os.cpu_count(), "gpu": _gpu()},
+        "machine": machine(),
         "executor": {"kind": executor, "workers": workers},
         "command": argv,
         "started": started.isoformat(timespec="seconds"),
         "finished": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
-    }
+    } | ({"sessions": sessions} if sessions is not None else {})
+
+
+def machine() -> dict[str, Any]:
+    return {"platform": platform.platform(), "cpu": cpu_model(), "cpus": os.cpu_count(), "gpu": _gpu()}
 
 
 def code_version() -> dict[str, Any]:

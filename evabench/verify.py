@@ -29,6 +29,7 @@ import numpy as np
 
 from evabench import records as rec
 from evabench.errors import UserError, clip
+from evabench.resume import other_cpus
 from evabench.seeding import derive_rng
 from evabench.summary import cpu_model
 
@@ -199,26 +200,36 @@ def version_warnings(summary) -> list[str]:
         out.append(f"MUJOCO_GL: recorded {summary['provenance']['mujoco_gl']}, now {os.environ.get('MUJOCO_GL')}")
     from evabench.render import gl_strings
 
-    recorded_gl = summary["provenance"].get("gl")  # absent before 2026-12-16
     now_gl = gl_strings()
-    if recorded_gl is not None:
-        for key in ("vendor", "renderer", "version"):
-            now = now_gl.get(key) if now_gl else None
-            if recorded_gl.get(key) != now:
-                out.append(f"GL {key}: recorded '{recorded_gl.get(key)}', now '{now}' (images may differ bit for bit)")
+    for key in ("vendor", "renderer", "version"):
+        now = now_gl.get(key) if now_gl else None
+        recorded = [s["gl"].get(key) for s in _recorded(summary) if s.get("gl") and s["gl"].get(key) != now]
+        if recorded:
+            listed = "' and '".join(dict.fromkeys(str(v) for v in recorded))
+            out.append(f"GL {key}: recorded '{listed}', now '{now}' (images may differ bit for bit)")
     recorded_cpu = other_cpu(summary)
     if recorded_cpu:
         out.append(
             f"CPU: recorded on '{recorded_cpu}', verifying on '{cpu_model()}' (llvmpipe and torch compute differently "
             "on another CPU model: actions may differ in their last digits, so only outcomes are compared)"
         )
+    unrecorded = [s for s in summary["provenance"].get("sessions", []) if s.get("unrecorded")]
+    if unrecorded:
+        out.append("the run was resumed from episodes whose machine nobody recorded (made before sessions.jsonl)")
     return out
 
 
+def _recorded(summary) -> list[dict]:
+    """The provenance and every session that recorded into the run (resume.begin_session; absent before
+    2026-12-20): a resumed run's episodes may come from several machines."""
+    provenance = summary["provenance"]
+    return [provenance, *provenance.get("sessions", [])]
+
+
 def other_cpu(summary) -> str | None:
-    """The CPU model the summary was recorded on, where it is known and is not this machine's."""
-    recorded = summary["provenance"].get("machine", {}).get("cpu")
-    return recorded if recorded and recorded != cpu_model() else None
+    """The CPU models the summary's episodes were recorded on that are not this machine's ("A' and 'B" where a
+    resumed run was recorded on two), or None where every one is known to be this machine's."""
+    return "' and '".join(other_cpus(_recorded(summary), cpu_model())) or None
 
 
 def sample(records: list[dict[str, Any]], n: int, seed: int) -> list[dict[str, Any]]:

@@ -169,3 +169,53 @@ def test_workers_do_not_outlive_a_killed_run(tmp_path):
     while any(alive(c) for c in children) and time.time() < deadline:
         time.sleep(0.2)
     assert not any(alive(c) for c in children)
+
+
+def test_every_session_of_a_run_is_recorded_and_a_resume_on_another_cpu_model_is_named(
+    reference, tmp_path, monkeypatch, capsys
+):
+    from evabench import summary as summaries
+    from evabench.verify import verify_run
+
+    here = summaries.cpu_model()
+    fresh = json.loads((reference / "summary.json").read_text())["provenance"]
+    [only] = fresh["sessions"]
+    assert only["episodes_before"] == 0 and only["machine"]["cpu"] == here and only["started"] == fresh["started"]
+    assert only["gl"] == fresh["gl"] and only["git"] == fresh["git"]
+
+    # Begun on another machine (its CPU model is all that tells it apart here), killed after 5 episodes ...
+    out = tmp_path / "moved"
+    monkeypatch.setattr(summaries, "cpu_model", lambda: "Some Other CPU Model")
+    run_benchmark(TINY, GOOD, out, only="variation=patch")
+    monkeypatch.undo()
+    (out / "summary.json").unlink()
+    text = (out / "episodes.jsonl").read_text().splitlines(keepends=True)
+    (out / "episodes.jsonl").write_text("".join(text[:5]))
+    # ... and resumed on this one.
+    capsys.readouterr()
+    summary = run_benchmark(TINY, GOOD, out, only="variation=patch", resume=True)
+    warning = capsys.readouterr().err
+    assert "recorded so far on 'Some Other CPU Model'" in warning and f"this machine is {here!r}" in warning
+    first, second = summary["provenance"]["sessions"]
+    assert (first["machine"]["cpu"], first["episodes_before"]) == ("Some Other CPU Model", 0)
+    assert (second["machine"]["cpu"], second["episodes_before"]) == (here, 5)
+    assert summary["provenance"]["machine"]["cpu"] == here  # the rest of the provenance is the last session's
+    assert comparable(out / "episodes.jsonl") == comparable(reference / "episodes.jsonl")
+
+    report = verify_run(out, 3)
+    assert report.recorded_cpu == "Some Other CPU Model"  # the summary's last machine is this one: not enough
+    assert any(w.startswith("CPU: recorded on 'Some Other CPU Model'") for w in report.warnings)
+    assert report.ok
+
+
+def test_a_run_folder_from_before_sessions_were_recorded_says_so_when_resumed(reference, tmp_path):
+    from evabench.verify import verify_run
+
+    out = tmp_path / "old"
+    out.mkdir()
+    (out / "run.json").write_bytes((reference / "run.json").read_bytes())
+    (out / "episodes.jsonl").write_text("".join((reference / "episodes.jsonl").read_text().splitlines(True)[:4]))
+    summary = run_benchmark(TINY, GOOD, out, only="variation=patch", resume=True)
+    first, second = summary["provenance"]["sessions"]
+    assert first == {"episodes_before": 0, "unrecorded": True} and second["episodes_before"] == 4
+    assert any("whose machine nobody recorded" in w for w in verify_run(out, 2).warnings)
