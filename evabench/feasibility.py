@@ -187,11 +187,7 @@ def check_labels(run: Path, summary: dict[str, Any], records: list[dict[str, Any
     recorded = summary.get("feasibility")
     if not path.exists():
         return [f"summary.json: has a 'feasibility' section but {LABELS_FILE} is missing"] if recorded else []
-    labels, problems = read_labels(path)
-    by_key = {r["key"]: r for r in records}
-    for number, line in enumerate(labels, start=1):
-        problems += label_problems(line, by_key, f"{LABELS_FILE}:{number}")
-    missing = sorted({r["key"] for r in best_failures(records)} - {line["key"] for line in labels})
+    labels, problems, missing = _read_against(path, records)
     if recorded is None:
         return [*problems, f"{LABELS_FILE}: labelling not finished (summary.json has no 'feasibility' section): "
                            "run evabench feasibility on the run again"]  # fmt: skip
@@ -213,6 +209,17 @@ def check_labels(run: Path, summary: dict[str, Any], records: list[dict[str, Any
     if again["suites"] != recorded["suites"]:
         problems.append(f"summary.json: feasibility.suites does not follow from {LABELS_FILE} (the summary was edited)")
     return problems
+
+
+def _read_against(path: Path, records: list[dict[str, Any]]) -> tuple[list[dict[str, Any]], list[str], list[str]]:
+    """The labels in `path`, what is wrong with them against the run's `records`, and the keys of the failed
+    Best episodes they leave unlabelled (sorted)."""
+    labels, problems = read_labels(path)
+    by_key = {r["key"]: r for r in records}
+    for number, line in enumerate(labels, start=1):
+        problems += label_problems(line, by_key, f"{LABELS_FILE}:{number}")
+    missing = sorted({r["key"] for r in best_failures(records)} - {line["key"] for line in labels})
+    return labels, problems, missing
 
 
 def _resumed(path: Path, failures: dict[str, dict[str, Any]], oracle: dict[str, str]) -> dict[str, dict[str, Any]]:
@@ -324,10 +331,7 @@ def carry_over(run: Path, records: list[dict[str, Any]], summary: dict[str, Any]
         recorded = json.loads(previous.read_text()).get("feasibility")
     except (OSError, ValueError):
         recorded = None
-    labels, problems = read_labels(path)
-    by_key = {r["key"]: r for r in records}
-    problems += [p for line in labels for p in label_problems(line, by_key, f"{LABELS_FILE}: {line['key']}")]
-    missing = {r["key"] for r in best_failures(records)} - {line["key"] for line in labels}
+    labels, problems, missing = _read_against(path, records)
     if recorded is None or problems or missing:
         why = problems[0] if problems else f"{len(missing)} failed Best episodes unlabelled" if missing else (
             "labelling was not finished")  # fmt: skip
