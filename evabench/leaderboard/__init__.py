@@ -39,6 +39,7 @@ def register(subparsers) -> None:
 
 
 def cmd_leaderboard(args: argparse.Namespace) -> int:
+    from evabench.leaderboard import before_after
     from evabench.leaderboard.build import build_site
 
     report = build_site(args.results, args.out, args.specs or [DEFAULT_SPECS])
@@ -49,6 +50,8 @@ def cmd_leaderboard(args: argparse.Namespace) -> int:
         part = f", partial (shown apart, not ranked): {result.coverage.describe()}" if result.partial else ""
         spec = f"{s['name']} v{s['version']} ({s['hash'][:12]})"
         print(f"included {result.key}: {spec}, {len(result.records)} episodes{part}")
+    for comparison in report.compared.values():
+        print(before_after.text(comparison), end="")
     for table in report.reported:
         print(f"reported {table.file}: {len(table.models)} models from {table.source['short']} (not reproduced)")
     for rejected in report.rejected:

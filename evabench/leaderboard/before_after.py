@@ -97,6 +97,36 @@ def mcnemar_exact(improved: int, regressed: int) -> float:
     return min(1.0, 2 * tail / 2**n)
 
 
+def text(c: Comparison) -> str:
+    """The comparison as plain text, the site's table row for row (as `evabench leaderboard` prints it): each rate
+    with its 95% Wilson interval and counts, the change in points, and for shared episodes the pairs, the
+    discordant ones and the exact McNemar p."""
+    from evabench.leaderboard import pages
+
+    def rate(cell: agg.Cell | None, errors: int) -> str:
+        if cell is None:
+            return "—"
+        errored = f", {errors} errored" if errors else ""
+        return f"{pages.pct(cell.rate)}% [{pages.interval(cell)}] ({cell.failures}/{cell.episodes}{errored})"
+
+    header = ["condition", "phase", "before", "after", "change", "pairs", "improved", "regressed", "McNemar p"]
+    body = []
+    for r in c.rows:
+        paired = ["not paired", "", "", ""]
+        if r.pairs is not None:
+            paired = [str(r.pairs.pairs), str(r.pairs.improved), str(r.pairs.regressed), pages.p_value(r.pairs.p_value)]
+        body.append([r.condition, r.phase, rate(r.before, r.before_errors), rate(r.after, r.after_errors),
+                     pages.signed(r.change), *paired])  # fmt: skip
+    widths = [max(len(row[i]) for row in [header, *body]) for i in range(len(header))]
+    lines = ["  ".join(cell.ljust(w) for cell, w in zip(row, widths, strict=True)).rstrip() for row in [header, *body]]
+    spec = c.tuned.spec
+    title = (
+        f"before and after: {c.tuned.name} against its baseline {c.base.name} on {spec.name} v{spec.version} "
+        f"({spec.hash[:12]}); failure rates pooled over suites, improved = the baseline failed and this did not"
+    )
+    return "\n".join([title, *lines]) + "\n"  # fmt: skip
+
+
 def comparisons(results: list[Result], rejected: list[Rejected]) -> tuple[dict[str, Comparison], list[str]]:
     """Each fine-tuned result's comparison, by its key, and a note for every baseline that gives none.
 

@@ -44,6 +44,8 @@ class BuildReport:
     """What did not stop the build but is not shown: spec files that are not specs, before-and-after
     comparisons a result's baseline cannot give (see `before_after`)."""
     files: int = 0
+    compared: dict[str, before_after.Comparison] = field(default_factory=dict)
+    """The before-and-after comparisons the site shows, by the fine-tuned result's key."""
 
     @property
     def clean(self) -> bool:
@@ -116,6 +118,7 @@ def site_files(
         shown += usable
     kept = {id(v.result) for v in shown}
     report.included = [r for r in results if id(r) in kept]  # in the order they were loaded
+    report.compared = {key: c for key, c in compared.items() if id(c.tuned) in kept and id(c.base) in kept}
     counts = {
         "verified": sum(not v.result.partial for v in shown),
         "partial": sum(v.result.partial for v in shown),

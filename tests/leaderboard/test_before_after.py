@@ -346,3 +346,39 @@ def test_the_mcnemar_p_value_is_the_exact_binomial_test():
         assert mcnemar_exact(b, c) == pytest.approx(binomial_p(b, c), rel=1e-12), (b, c)
         assert Pairs(b + c + 3, b, c).p_value == mcnemar_exact(b, c)
     assert mcnemar_exact(0, 0) == 1.0 and mcnemar_exact(5, 0) == pytest.approx(2 / 32)
+
+
+@pytest.mark.slow
+def test_the_build_prints_the_comparison_as_counted_from_the_records(runs, built, tmp_path, capsys):
+    import argparse
+
+    from evabench.leaderboard import cmd_leaderboard
+
+    results = board(runs, tmp_path / "leaderboard", ["base", "tuned"])
+    assert cmd_leaderboard(argparse.Namespace(results=results, out=tmp_path / "site", specs=[FOLDER, SPECS],
+                                              strict=True)) == 0  # fmt: skip
+    printed = capsys.readouterr().out
+    start = printed.index("before and after: tuned against its baseline base on ")
+    title, header, *rows = printed[start:].splitlines()[: 2 + len(ROWS)]
+    assert header.split() == ["condition", "phase", "before", "after", "change", "pairs", "improved", "regressed",
+                              "McNemar", "p"]  # fmt: skip
+    before, after = records(runs["base"][0]), records(runs["tuned"][0])
+    for line, (condition, phase) in zip(rows, ROWS, strict=True):
+        b, a = of_row(before, condition, phase), of_row(after, condition, phase)
+        counts = [f"({sum(map(failed, x))}/{len(x)}" for x in (b, a)]
+        assert line.split()[:2] == [condition, phase]
+        for text, episodes, count in ((line, b, counts[0]), (line[line.index(counts[0]) + 1 :], a, counts[1])):
+            assert f"{rate_text(episodes)} {count}" in text, (line, rate_text(episodes), count)
+        assert change_text(b, a) in line
+        if phase == "best":
+            assert line.rstrip().endswith("not paired")
+            continue
+        keys = sorted({r["key"] for r in b} & {r["key"] for r in a})
+        improved = sum(failed(before[k]) and not failed(after[k]) for k in keys)
+        regressed = sum(not failed(before[k]) and failed(after[k]) for k in keys)
+        assert line.split()[-4:] == [
+            str(len(keys)),
+            str(improved),
+            str(regressed),
+            f"{binomial_p(improved, regressed):.3g}",
+        ]
