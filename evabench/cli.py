@@ -93,6 +93,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=1)
     p.add_argument("--spec", type=Path, help="the spec file (default: the one the run names)")
     p.add_argument("--quiet", action="store_true", help="no live progress line")
+    p.add_argument(
+        "--retry-errored", action="store_true", help="run again the labels whose oracle re-run errored (e.g. timed out)"
+    )
     p.set_defaults(handler=cmd_feasibility)
 
     p = sub.add_parser("compare", help="the episodes two runs of a spec share: same actions, or which differ")
@@ -165,7 +168,7 @@ def cmd_verify(args: argparse.Namespace) -> int:
 
 
 def cmd_feasibility(args: argparse.Namespace) -> int:
-    from evabench.feasibility import LABELS_FILE, label_run, table
+    from evabench.feasibility import LABELS_FILE, label_run, oracle_errored, read_labels, table
     from evabench.verify import manifest_path, parse_json, read_run_file
 
     if args.workers < 1:
@@ -175,11 +178,21 @@ def cmd_feasibility(args: argparse.Namespace) -> int:
         raise UserError(f"{args.run / 'run.json'}: not a run manifest (expected a JSON object)")
     use_backend_of(args.spec or manifest_path(args.run, manifest, "spec_path"))
     summary = label_run(
-        args.run, args.oracle, workers=args.workers, spec_path=args.spec, progress=not args.quiet, argv=sys.argv
+        args.run,
+        args.oracle,
+        workers=args.workers,
+        spec_path=args.spec,
+        progress=not args.quiet,
+        argv=sys.argv,
+        retry_errored=args.retry_errored,
     )
     print(table(summary))
     labels = summary["feasibility"]["labels"]
     print(f"wrote {args.run / LABELS_FILE} ({labels} labels) and its section of {args.run / 'summary.json'}")
+    errored = sum(map(oracle_errored, read_labels(args.run / LABELS_FILE)[0]))
+    if errored:
+        print(f"note: the oracle's re-run errored in {errored} (see their 'error'); run again with --retry-errored "
+              "to retry them")  # fmt: skip
     return 0
 
 

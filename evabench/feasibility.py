@@ -5,7 +5,8 @@ episode's exact configuration, rebuilt from its record (`work.job_from`), and
 labels the failure *feasible* (the oracle succeeds there: the variation beat the
 policy, not the task), *infeasible* (the oracle fails too) or *errored* (the
 policy's episode errored, so there is no behaviour to judge and it is not re-run;
-or the oracle's re-run errored). The labels go into the run folder as
+or the oracle's re-run errored: a crash, NaN, or its call timeout on a starved
+machine; `--retry-errored` runs those again). The labels go into the run folder as
 `feasibility.jsonl`, one sealed line per failure (schema
 `feasibility.schema.json`, a digest as episode records have), appended and
 fsynced as each finishes, so a killed command continues where it stopped; then
@@ -75,6 +76,11 @@ def label(record: dict[str, Any], oracle: dict[str, str], outcome=None) -> dict[
             wall_seconds=round(outcome.wall_seconds, 3),
         )
     return rec.seal(line, LABEL_SCHEMA)
+
+
+def oracle_errored(line: dict[str, Any]) -> bool:
+    """An errored label from the oracle's own re-run (not from an errored policy episode, which is never re-run)."""
+    return line["label"] == ERRORED and line["rerun"]
 
 
 def check_label(line: dict[str, Any], where: str) -> None:
@@ -247,10 +253,11 @@ def label_run(
     spec_path: Path | None = None,
     progress: bool = False,
     argv: list[str] | None = None,
+    retry_errored: bool = False,
 ) -> dict[str, Any]:
     """Label every failed Best episode of the finished run in `run`; returns its summary, with the new
     `feasibility` section (also written into its summary.json). Labels already in its feasibility.jsonl
-    are kept, not run again."""
+    are kept, not run again; with `retry_errored`, those whose oracle re-run errored are run again."""
     from evabench.spec import load_spec
     from evabench.submission import load_submission
     from evabench.summary import code_version, records_digest
@@ -271,9 +278,16 @@ def label_run(
     failures = {r["key"]: r for r in best_failures(records)}
     path = run / LABELS_FILE
     done = _resumed(path, failures, oracle)
+    retried = [key for key, line in done.items() if retry_errored and oracle_errored(line)]
+    if retried:  # out of the file first, so that a command killed while retrying leaves each key once
+        for key in retried:
+            del done[key]
+        rec.write_sorted(path, done.values())
     todo = [r for key, r in failures.items() if key not in done]
     if progress:
-        print(f"{run}: {len(failures)} failed Best episodes, {len(done)} labelled already; oracle {oracle['name']}")
+        again = f" ({len(retried)} whose oracle re-run errored, run again)" if retried else ""
+        print(f"{run}: {len(failures)} failed Best episodes, {len(done)} labelled already{again}; "
+              f"oracle {oracle['name']}")  # fmt: skip
     writer = rec.RecordWriter(path)
     labels = list(done.values())
     shown = _Progress(len(todo)) if progress else None

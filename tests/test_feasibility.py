@@ -172,6 +172,49 @@ def test_an_oracle_that_errors_labels_errored_not_infeasible(unlabelled, tmp_pat
     assert (entry["errored"], entry["infeasible"], entry["feasible"]) == (2, 0, 0)
 
 
+def test_retry_errored_runs_again_only_the_oracles_errored_re_runs(unlabelled, feasible, tmp_path, capsys):
+    from evabench.cli import main
+
+    fault = tmp_path / "fault"
+    oracle = tmp_path / "flaky-oracle"
+    oracle.mkdir()
+    text = (ORACLE / "submission.yaml").read_text().replace("name: oracle", "name: flaky-oracle")
+    text = text.replace("entry: evabench.policies.oracle:OraclePolicy",
+                        f"entry: tests.plugins.faulty:FlakyOraclePolicy\n  kwargs: {{fault: '{fault}'}}")  # fmt: skip
+    (oracle / "submission.yaml").write_text(text)
+    run = tmp_path / "run"
+    shutil.copytree(unlabelled["feasible"], run)
+    fault.write_text("on")
+    assert main(["feasibility", str(run), "--oracle", str(oracle), "--quiet"]) == 0
+    first = {line["key"]: line for line in lines(run / "feasibility.jsonl")}
+    re_run = {key for key, line in first.items() if line["rerun"]}
+    assert re_run and all(first[k]["label"] == "errored" and "a passing fault" in first[k]["error"] for k in re_run)
+    assert first[ERRING_KEY]["label"] == "errored" and not first[ERRING_KEY]["rerun"]  # the policy's own error
+    assert f"errored in {len(re_run)} (see their 'error'); run again with --retry-errored" in capsys.readouterr().out
+
+    fault.unlink()
+    assert main(["feasibility", str(run), "--oracle", str(oracle), "--quiet"]) == 0  # without the flag: kept
+    assert {line["key"]: line for line in lines(run / "feasibility.jsonl")} == first
+    assert "--retry-errored" in capsys.readouterr().out
+    assert main(["feasibility", str(run), "--oracle", str(oracle), "--quiet", "--retry-errored"]) == 0
+    assert "--retry-errored" not in capsys.readouterr().out
+    again = {line["key"]: line for line in lines(run / "feasibility.jsonl")}
+    assert again[ERRING_KEY] == first[ERRING_KEY]
+    # what the real oracle labels, as the module's labelled run has it (the flaky one's name aside)
+    reference = {line["key"]: line for line in lines(feasible / "feasibility.jsonl")}
+    assert {k: line["label"] for k, line in again.items()} == {k: line["label"] for k, line in reference.items()}
+    assert {k: line["actions_sha256"] for k, line in again.items()} == {
+        k: line["actions_sha256"] for k, line in reference.items()
+    }
+    summary = json.loads((run / "summary.json").read_text())
+    assert (
+        summary["feasibility"]["suites"] == json.loads((feasible / "summary.json").read_text())["feasibility"]["suites"]
+    )
+    from evabench.verify import verify_run
+
+    assert verify_run(run, 0).ok
+
+
 @pytest.mark.slow
 def test_the_summary_counts_feasible_failures_only(unlabelled, feasible, infeasible):
     for run, name in ((feasible, "feasible"), (infeasible, "infeasible")):

@@ -174,3 +174,25 @@ class KillingPolicy(GoodPolicy):
         import os
 
         os._exit(3)
+
+
+class FlakyOraclePolicy:
+    """The oracle, except that it raises while the file `fault` exists: a fault that passes (an oracle call that
+    timed out on a starved machine), with nothing in its kwargs to tell the runs apart."""
+
+    interface = PolicyInterface(cameras=(), proprio=True, privileged=True, deterministic=True)
+
+    def __init__(self, fault: str):
+        from evabench.policies.oracle import OraclePolicy
+
+        self.oracle, self.fault = OraclePolicy(), fault
+
+    def reset(self, task):
+        self.oracle.reset(task)
+
+    def act(self, observation):
+        from pathlib import Path
+
+        if Path(self.fault).exists():
+            raise RuntimeError("a passing fault")
+        return self.oracle.act(observation)
