@@ -120,13 +120,13 @@ from evabench.policies.remote import (
     RemoteError,
     RemoteServerError,
     RemoteTimeout,
-    _size,
-    _why,
     check_connection_options,
     libero_state,
     orient,
     resize,
     resize_with_pad,
+    size_option,
+    why,
 )
 from evabench.policy import ACTION_DIM, PolicyInterface, TaskContext
 from evabench.render import Camera
@@ -366,8 +366,8 @@ class Preset:
             raise ValueError(f"image_keys must map cameras among {', '.join(IMAGE_KEYS)} to request keys (got {keys})")
         object.__setattr__(self, "image_keys", keys)
         object.__setattr__(self, "extra", dict(self.extra))
-        object.__setattr__(self, "render_size", _size(self.render_size, "render_size"))
-        object.__setattr__(self, "image_size", _size(self.image_size, "image_size"))
+        object.__setattr__(self, "render_size", size_option(self.render_size, "render_size"))
+        object.__setattr__(self, "image_size", size_option(self.image_size, "image_size"))
         for name, value, known in (
             ("image_orientation", self.image_orientation, ORIENTATIONS),
             ("resize", self.resize, RESIZES),
@@ -578,7 +578,7 @@ class DeployServerPolicy:
                 last = exc
         raise RemoteConnectionError(
             f"cannot connect to the deploy server at {self.url} "
-            f"({1 + self.retries} attempt(s), {self.connect_timeout:g} s each): {_why(last)}"
+            f"({1 + self.retries} attempt(s), {self.connect_timeout:g} s each): {why(last)}"
         )
 
     def _drop(self) -> None:
@@ -625,9 +625,9 @@ class DeployServerPolicy:
         first, last = failures[0], failures[-1]
         lost = isinstance(first, http.client.HTTPException | ConnectionResetError | BrokenPipeError)
         what = "lost the connection to" if lost else "cannot reach"
-        message = f"{what} the deploy server at {self.url}: {_why(first)}"
+        message = f"{what} the deploy server at {self.url}: {why(first)}"
         if len(failures) > 1:
-            message += f"; {len(failures) - 1} reconnection attempt(s) failed, the last: {_why(last)}"
+            message += f"; {len(failures) - 1} reconnection attempt(s) failed, the last: {why(last)}"
         raise RemoteConnectionError(message)
 
     def _post(self, body: bytes) -> tuple[int, str, bytes]:

@@ -102,10 +102,11 @@ OPENPI_LIBERO_REPLAN_STEPS = 5
 #: Quaternion (x y z w) of the grip site in the hand body's frame.
 _SITE_IN_HAND = np.array([0.0, 0.0, -math.sqrt(0.5), math.sqrt(0.5)])
 
-_CONNECTION_ERRORS = (OSError, EOFError, WebSocketException)
+CONNECTION_ERRORS = (OSError, EOFError, WebSocketException)
+"""What a lost or refused connection raises, for every remote client (openpi's, vla-eval's, the HTTP deploy one)."""
 
 #: connect() options of newer websockets releases: no proxy for a policy server, a connection held open.
-_CONNECT_OPTIONS = {
+CONNECT_OPTIONS = {
     name: value for name, value in (("proxy", None), ("legacy", True)) if name in inspect.signature(connect).parameters
 }
 
@@ -232,7 +233,8 @@ def task_from_wire(raw: Mapping[str, Any]) -> TaskContext:
     )
 
 
-def _size(value: int | Sequence[int], what: str) -> tuple[int, int]:
+def size_option(value: int | Sequence[int], what: str) -> tuple[int, int]:
+    """A client's size option (an integer, or [height, width]) as (height, width); ValueError names `what`."""
     if isinstance(value, int) and not isinstance(value, bool):
         size = (value, value)
     elif isinstance(value, Sequence) and len(value) == 2 and all(isinstance(v, int) for v in value):
@@ -244,7 +246,8 @@ def _size(value: int | Sequence[int], what: str) -> tuple[int, int]:
     return size
 
 
-def _why(exc: BaseException | None) -> str:
+def why(exc: BaseException | None) -> str:
+    """A connection failure in one phrase for a client's error message, its type named once."""
     if exc is None:
         return "unknown error"
     text = str(exc) or type(exc).__name__
@@ -278,7 +281,7 @@ def send_within(ws: ClientConnection, data: bytes, timeout: float) -> None:
     timer.start()
     try:
         ws.send(data)
-    except _CONNECTION_ERRORS:
+    except CONNECTION_ERRORS:
         if expired.is_set():
             raise TimeoutError from None
         raise
@@ -316,8 +319,8 @@ class RemotePolicy:
         check_connection_options(connect_timeout, reply_timeout, retries, retry_delay)
         self.uri = websocket_uri(host, port)
         self.cameras = tuple(cameras)
-        self.image_size = _size(image_size, "image_size")
-        self.render_size = _size(render_size, "render_size") if render_size is not None else self.image_size
+        self.image_size = size_option(image_size, "image_size")
+        self.render_size = size_option(render_size, "render_size") if render_size is not None else self.image_size
         self.image_orientation = image_orientation
         self.connect_timeout = float(connect_timeout)
         self.reply_timeout = float(reply_timeout)
@@ -410,7 +413,7 @@ class RemotePolicy:
             close_timeout=1.0,
             ping_interval=None,  # a model may hold the server busy; replies are bounded by reply_timeout instead
             additional_headers=headers,
-            **_CONNECT_OPTIONS,
+            **CONNECT_OPTIONS,
         )
         try:
             first = ws.recv(timeout=self.connect_timeout)
@@ -431,11 +434,11 @@ class RemotePolicy:
                 self._ws, self.metadata = self._open()
                 self._fresh = True
                 return
-            except _CONNECTION_ERRORS as exc:
+            except CONNECTION_ERRORS as exc:
                 last = exc
         raise RemoteConnectionError(
             f"cannot connect to the policy server at {self.uri} "
-            f"({1 + self.retries} attempt(s), {self.connect_timeout:g} s each): {_why(last)}"
+            f"({1 + self.retries} attempt(s), {self.connect_timeout:g} s each): {why(last)}"
         )
 
     def _drop(self, graceful: bool = False) -> None:
@@ -471,7 +474,7 @@ class RemotePolicy:
                     time.sleep(self.retry_delay)
                 try:
                     self._ws, self.metadata = self._open()
-                except _CONNECTION_ERRORS as exc:
+                except CONNECTION_ERRORS as exc:
                     failures.append(exc)
                     continue
                 self._fresh = True
@@ -485,7 +488,7 @@ class RemotePolicy:
                 raise RemoteTimeout(
                     f"no reply from the policy server at {self.uri} within {self.reply_timeout:g} s (reply_timeout)"
                 ) from None
-            except _CONNECTION_ERRORS as exc:
+            except CONNECTION_ERRORS as exc:
                 self._drop()
                 failures.append(exc)
                 continue
@@ -501,9 +504,9 @@ class RemotePolicy:
             return value
         first, last = failures[0], failures[-1]
         what = "lost the connection to" if isinstance(first, ConnectionClosed) else "cannot reach"
-        message = f"{what} the policy server at {self.uri}: {_why(first)}"
+        message = f"{what} the policy server at {self.uri}: {why(first)}"
         if len(failures) > 1:
-            message += f"; {len(failures) - 1} reconnection attempt(s) failed, the last: {_why(last)}"
+            message += f"; {len(failures) - 1} reconnection attempt(s) failed, the last: {why(last)}"
         raise RemoteConnectionError(message)
 
     def _send(self, payload: bytes) -> None:

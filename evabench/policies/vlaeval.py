@@ -105,20 +105,20 @@ from websockets.sync.client import ClientConnection, connect
 
 from evabench import __version__
 from evabench.policies.remote import (
-    _CONNECT_OPTIONS,
-    _CONNECTION_ERRORS,
+    CONNECT_OPTIONS,
+    CONNECTION_ERRORS,
     RemoteConnectionError,
     RemoteError,
     RemoteServerError,
     RemoteTimeout,
-    _size,
-    _why,
     check_connection_options,
     orient,
     quat_to_axis_angle,
     resize_with_pad,
     send_within,
+    size_option,
     websocket_uri,
+    why,
 )
 from evabench.policy import PolicyInterface, TaskContext
 from evabench.render import Camera
@@ -312,8 +312,8 @@ class VlaEvalPolicy:
         if execute_steps is not None and (not isinstance(execute_steps, int) or execute_steps < 1):
             raise ValueError(f"execute_steps must be a positive integer or null (got {execute_steps!r})")
         self.uri = websocket_uri(host, port)
-        self.image_size = _size(image_size, "image_size")
-        self.render_size = _size(render_size, "render_size") if render_size is not None else self.image_size
+        self.image_size = size_option(image_size, "image_size")
+        self.render_size = size_option(render_size, "render_size") if render_size is not None else self.image_size
         self.image_format = image_format
         self.binarize_gripper = bool(binarize_gripper)
         self.connect_timeout = float(connect_timeout)
@@ -376,7 +376,7 @@ class VlaEvalPolicy:
                     self._end(connection)
                     seq = connection.next_seq()
                     send_within(connection.ws, pack(EPISODE_START, task_payload(task), seq), self.reply_timeout)
-                except (*_CONNECTION_ERRORS, RemoteConnectionError) as exc:
+                except (*CONNECTION_ERRORS, RemoteConnectionError) as exc:
                     self._drop(task.slot)
                     failures.append(exc)
                     continue
@@ -384,7 +384,7 @@ class VlaEvalPolicy:
                 return
             raise RemoteConnectionError(
                 f"cannot start an episode on the vla-eval server at {self.uri} "
-                f"({1 + self.retries} attempt(s)): {_why(failures[-1])}"
+                f"({1 + self.retries} attempt(s)): {why(failures[-1])}"
             )
 
     def act(self, observation: Observation) -> np.ndarray:
@@ -420,7 +420,7 @@ class VlaEvalPolicy:
     def close(self) -> None:
         """End every open episode and close every connection."""
         for slot in list(self._connections):
-            with contextlib.suppress(*_CONNECTION_ERRORS):
+            with contextlib.suppress(*CONNECTION_ERRORS):
                 self._end(self._connections[slot])
             self._drop(slot, graceful=True)
 
@@ -485,10 +485,10 @@ class VlaEvalPolicy:
             raise RemoteTimeout(
                 f"no reply from the vla-eval server at {self.uri} within {self.reply_timeout:g} s (reply_timeout)"
             ) from None
-        except _CONNECTION_ERRORS as exc:
+        except CONNECTION_ERRORS as exc:
             what = "lost the connection to" if isinstance(exc, ConnectionClosed) else "cannot reach"
             raise RemoteConnectionError(
-                f"{what} the vla-eval server at {self.uri} during an episode: {_why(exc)} (a vla-eval server keeps "
+                f"{what} the vla-eval server at {self.uri} during an episode: {why(exc)} (a vla-eval server keeps "
                 "an episode's state per connection, so the episode cannot go on)"
             ) from None
 
@@ -541,7 +541,7 @@ class VlaEvalPolicy:
             open_timeout=self.connect_timeout,
             close_timeout=1.0,
             ping_interval=None,  # a model may hold the server busy; replies are bounded by reply_timeout instead
-            **_CONNECT_OPTIONS,
+            **CONNECT_OPTIONS,
         )
         try:
             connection = _Connection(ws=ws, hello={})
@@ -581,11 +581,11 @@ class VlaEvalPolicy:
                 time.sleep(self.retry_delay)
             try:
                 return self._open_slot(slot)
-            except _CONNECTION_ERRORS as exc:
+            except CONNECTION_ERRORS as exc:
                 last = exc
         raise RemoteConnectionError(
             f"cannot connect to the vla-eval server at {self.uri} "
-            f"({1 + self.retries} attempt(s), {self.connect_timeout:g} s each): {_why(last)}"
+            f"({1 + self.retries} attempt(s), {self.connect_timeout:g} s each): {why(last)}"
         )
 
     def _end(self, connection: _Connection) -> None:
