@@ -95,14 +95,43 @@ class Table:
         return any(row.feasible for row in self.rows)
 
 
-def load_paper_ablations(folder: Path) -> list[dict[str, Any]]:
-    """The reported ablation documents in `folder` that carry this evabench's schema; others are skipped."""
-    documents = []
+def load_paper_ablations(folder: Path) -> tuple[list[dict[str, Any]], list[tuple[str, list[str]]]]:
+    """The reported ablation documents in `folder` (schema `REPORTED_ABLATIONS`), and for every other JSON file
+    there its name (`ablations/<file>`) and what is wrong with it: not JSON, another schema, a part missing."""
+    documents, rejected = [], []
     for path in sorted(folder.glob("*.json")) if folder.is_dir() else ():
-        document = json.loads(path.read_text(encoding="utf-8"))
-        if isinstance(document, dict) and document.get("schema") == REPORTED_ABLATIONS:
+        try:
+            document = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, ValueError) as exc:
+            rejected.append((f"ablations/{path.name}", [f"not readable JSON: {exc}"]))
+            continue
+        problems = _ablation_problems(document)
+        if problems:
+            rejected.append((f"ablations/{path.name}", problems))
+        else:
             documents.append(document)
-    return documents
+    return documents, rejected
+
+
+def _ablation_problems(document: Any) -> list[str]:
+    if not isinstance(document, dict):
+        return ["not a JSON object"]
+    if document.get("schema") != REPORTED_ABLATIONS:
+        return [f"schema: {document.get('schema')!r}, not {REPORTED_ABLATIONS!r}"]
+    problems = []
+    source = document.get("source")
+    if not isinstance(source, dict) or not isinstance(source.get("short"), str):
+        problems.append("source: an object with a 'short' name of the paper is needed")
+    if not isinstance(document.get("setting"), str):
+        problems.append("setting: a sentence saying what the paper measured is needed")
+    tables = document.get("tables")
+    if not isinstance(tables, dict):
+        return [*problems, "tables: an object of tables (step_size, early_stopping, budget) is needed"]
+    for name, rows in tables.items():
+        if not isinstance(rows, list) or not all(isinstance(r, dict) and isinstance(r.get("configuration"), str)
+                                                 for r in rows):  # fmt: skip
+            problems.append(f"tables.{name}: a list of rows, each with a 'configuration', is needed")
+    return problems
 
 
 def table_of(arm: Arm, spec: Spec) -> str:

@@ -62,7 +62,8 @@ def build_site(results: Path, out: Path, spec_folders: list[Path]) -> BuildRepor
     accepted, rejected = load_results(results, specs)
     tables, bad_tables = load_reported(results / REPORTED_FOLDER)
     report = BuildReport([], rejected, tables, bad_tables, warnings)
-    paper_ablations = load_paper_ablations(results / REPORTED_FOLDER / "ablations")
+    paper_ablations, bad_ablations = load_paper_ablations(results / REPORTED_FOLDER / "ablations")
+    report.reported_rejected += bad_ablations
     files = site_files(accepted, tables, list(specs.values()), report, paper_ablations)
     write_site(out, files)
     report.files = len(files)

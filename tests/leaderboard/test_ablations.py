@@ -183,3 +183,35 @@ def test_each_searchs_best_feasible_failures_stand_beside_its_best_in_the_ablati
 def test_an_unlabelled_result_has_no_feasible_column(built):
     _, page = built
     assert "Best, feasible failures only" not in page
+
+
+def test_a_reported_ablation_file_that_cannot_be_used_is_left_out_by_name(tmp_path, capsys):
+    import argparse
+
+    from evabench.leaderboard import cmd_leaderboard
+    from evabench.leaderboard.ablations import load_paper_ablations
+
+    folder = tmp_path / "leaderboard" / "reported" / "ablations"
+    folder.mkdir(parents=True)
+    shutil.copyfile(PAPER, folder / PAPER.name)
+    good = json.loads(PAPER.read_text())
+    (folder / "torn.json").write_text(PAPER.read_text()[:200])
+    (folder / "other.json").write_text(json.dumps(dict(good, schema="evabench.reported-ablations/2")))
+    (folder / "rows.json").write_text(json.dumps(dict(good, tables={"step_size": [{"failure_rate": 34.0}]})))
+    (folder / "bare.json").write_text(json.dumps({"schema": good["schema"]}))
+
+    documents, rejected = load_paper_ablations(folder)
+    assert documents == [good]
+    why = dict(rejected)
+    assert sorted(why) == ["ablations/bare.json", "ablations/other.json", "ablations/rows.json", "ablations/torn.json"]
+    assert why["ablations/torn.json"][0].startswith("not readable JSON")
+    assert why["ablations/other.json"] == [
+        "schema: 'evabench.reported-ablations/2', not 'evabench.reported-ablations/1'"
+    ]
+    assert why["ablations/rows.json"] == ["tables.step_size: a list of rows, each with a 'configuration', is needed"]
+    assert [p.split(":")[0] for p in why["ablations/bare.json"]] == ["source", "setting", "tables"]
+
+    args = argparse.Namespace(results=tmp_path / "leaderboard", out=tmp_path / "site", specs=[SPECS], strict=True)
+    assert cmd_leaderboard(args) == 1  # --strict: a file left out fails the build, which still writes the site
+    err = capsys.readouterr().err
+    assert f"left out {folder / 'other.json'}: schema: " in err and (tmp_path / "site" / "index.html").is_file()
