@@ -478,7 +478,13 @@ class StatusLine:
 
 
 class Progress:
-    """A one-line live display: episodes done / planned, rate, ETA, failure rate per phase (see StatusLine)."""
+    """A one-line live display: episodes done / planned, rate, ETA, failure rate per phase (see StatusLine).
+
+    The ETA is an upper estimate: the episodes still planned (early stopping may drop some), each as long
+    as its step limit allows, at the steps per second so far. Episodes that succeed early (most clean ones)
+    would otherwise make the later, failing ones look cheap. It is no bound: a lit step costs more than a
+    clean one. Records without step counts (demo collections) give the plain episode rate's estimate.
+    """
 
     def __init__(self, total: int, stream=None, every: float = 0.5, already: int = 0, plain_every: float = 30.0):
         self.total = total - already
@@ -486,20 +492,35 @@ class Progress:
         self.started = time.perf_counter()
         self.count = 0
         self.by_phase: dict[str, list[int]] = {}
+        self.steps = 0
+        self.limits = 0
+        """Steps run, and the steps their episodes' limits allowed (both with the wait steps)."""
 
     def update(self, record: dict[str, Any]) -> None:
         self.count += 1
         stats = self.by_phase.setdefault(record["phase"], [0, 0])
         stats[0] += 1
         stats[1] += 0 if record["success"] else 1
+        if "steps" in record and "max_steps" in record:
+            wait = record.get("wait_steps") or 0
+            self.steps += record["steps"] + wait
+            self.limits += record["max_steps"] + wait
         now = time.perf_counter()
         self.status.show(self.line(now), now=now)
 
     def line(self, now: float) -> str:
         elapsed = now - self.started
         rate = self.count / elapsed if elapsed > 0 else 0.0
-        eta = (self.total - self.count) / rate if rate > 0 else float("inf")
-        eta_text = time.strftime("%H:%M:%S", time.gmtime(eta)) if eta != float("inf") else "--:--:--"
+        left = self.total - self.count
+        if self.steps > 0 and elapsed > 0:
+            eta = left * (self.limits / self.count) / (self.steps / elapsed)
+        else:
+            eta = left / rate if rate > 0 else float("inf")
+        eta_text = (
+            "--:--:--"
+            if eta == float("inf")
+            else f"{int(eta) // 3600:02d}:{int(eta) % 3600 // 60:02d}:{int(eta) % 60:02d}"
+        )
         phases = "  ".join(f"{p} FR {f / n:.0%} ({n})" for p, (n, f) in self.by_phase.items() if n)
         return f"[{self.count}/{self.total}] {rate:.2f} ep/s  ETA {eta_text} (at most)  {phases}"
 

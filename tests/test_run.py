@@ -351,3 +351,22 @@ def test_a_policy_whose_close_fails_loses_no_episode(tmp_path, fault, monkeypatc
     assert summary["suites"] and list(marks.glob("closed-*"))
     expected = "close() raised RuntimeError: close exploded" if fault == "raise" else "did not return within 2 s"
     assert expected in capfd.readouterr().err
+
+
+def test_the_eta_counts_what_is_left_at_its_step_limit():
+    import io
+
+    from evabench.run import Progress
+
+    shown = Progress(10, stream=io.StringIO())
+    shown.started = 0.0
+    for steps in (50, 70):  # two short successes: 120 + 2 x 10 wait steps in 14 s, 10 steps a second
+        shown.update({"phase": "clean", "success": True, "steps": steps, "max_steps": 200, "wait_steps": 10})
+    line = shown.line(now=14.0)
+    assert line.startswith("[2/10] 0.14 ep/s  ETA 00:02:48 (at most)")  # 8 left x 210 steps / 10 a second
+    assert "clean FR 0% (2)" in line
+    plain = Progress(10, stream=io.StringIO(), already=4)  # records without steps: the episode rate
+    plain.started = 0.0
+    plain.update({"phase": "demos", "success": False})
+    assert plain.line(now=3600.0).startswith("[1/6] 0.00 ep/s  ETA 05:00:00 (at most)  demos FR 100% (1)")
+    assert Progress(2, stream=io.StringIO()).line(now=1e9).split()[3:5] == ["ETA", "--:--:--"]
