@@ -2,6 +2,7 @@
 
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -206,6 +207,18 @@ def test_every_session_of_a_run_is_recorded_and_a_resume_on_another_cpu_model_is
     assert report.recorded_cpu == "Some Other CPU Model"  # the summary's last machine is this one: not enough
     assert any(w.startswith("CPU: recorded on 'Some Other CPU Model'") for w in report.warnings)
     assert report.ok
+
+    # and its page says so
+    from evabench.leaderboard import build_site
+    from evabench.leaderboard.results import add_result
+
+    add_result(out, GOOD, tmp_path / "board", partial=True)
+    build = build_site(tmp_path / "board", tmp_path / "site", [TINY.parent])
+    assert build.clean, build.rejected
+    [page] = (tmp_path / "site" / "policies").glob("*/good.html")
+    text = " ".join(re.sub(r"<[^>]+>", " ", page.read_text()).split())
+    assert (f"Sessions resumed: from {first['started']} after 0 episodes, on Some Other CPU Model; "
+            f"from {second['started']} after 5 episodes, on {here}") in text  # fmt: skip
 
 
 def test_a_run_folder_from_before_sessions_were_recorded_says_so_when_resumed(reference, tmp_path):
