@@ -44,6 +44,8 @@ class BuildReport:
     """What did not stop the build but is not shown: spec files that are not specs, before-and-after
     comparisons a result's baseline cannot give (see `before_after`)."""
     files: int = 0
+    compared: dict[str, before_after.Comparison] = field(default_factory=dict)
+    """The before-and-after comparisons the site shows, by the fine-tuned result's key."""
 
     @property
     def clean(self) -> bool:
@@ -60,7 +62,8 @@ def build_site(results: Path, out: Path, spec_folders: list[Path]) -> BuildRepor
     accepted, rejected = load_results(results, specs)
     tables, bad_tables = load_reported(results / REPORTED_FOLDER)
     report = BuildReport([], rejected, tables, bad_tables, warnings)
-    paper_ablations = load_paper_ablations(results / REPORTED_FOLDER / "ablations")
+    paper_ablations, bad_ablations = load_paper_ablations(results / REPORTED_FOLDER / "ablations")
+    report.reported_rejected += bad_ablations
     files = site_files(accepted, tables, list(specs.values()), report, paper_ablations)
     write_site(out, files)
     report.files = len(files)
@@ -116,6 +119,7 @@ def site_files(
         shown += usable
     kept = {id(v.result) for v in shown}
     report.included = [r for r in results if id(r) in kept]  # in the order they were loaded
+    report.compared = {key: c for key, c in compared.items() if id(c.tuned) in kept and id(c.base) in kept}
     counts = {
         "verified": sum(not v.result.partial for v in shown),
         "partial": sum(v.result.partial for v in shown),
