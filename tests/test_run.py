@@ -370,3 +370,44 @@ def test_the_eta_counts_what_is_left_at_its_step_limit():
     plain.update({"phase": "demos", "success": False})
     assert plain.line(now=3600.0).startswith("[1/6] 0.00 ep/s  ETA 05:00:00 (at most)  demos FR 100% (1)")
     assert Progress(2, stream=io.StringIO()).line(now=1e9).split()[3:5] == ["ETA", "--:--:--"]
+
+
+def test_the_summary_lists_searches_in_plan_order_whatever_order_episodes_finish_in(tiny_run):
+    """With several workers a search begins when its random episodes are in, which depends on timing; an
+    executor that finishes the newest episode first begins the spec's last search first."""
+    from evabench.executors.local import InlineExecutor
+    from evabench.run import Campaign
+    from evabench.spec import load_spec
+    from evabench.submission import load_submission
+    from evabench.summary import summarize
+    from evabench.work import WorkerConfig
+
+    class NewestFirst(InlineExecutor):
+        def __init__(self, config):
+            super().__init__(config)
+            self.stack, self.order = [], []
+
+        def submit(self, job):
+            self.stack.append(job)
+
+        def pending(self):
+            return len(self.stack)
+
+        def next_completed(self):
+            job = self.stack.pop()
+            self.order.append(job.key)
+            return job, job.run_on(self.worker)
+
+    out, summary = tiny_run
+    spec, submission = load_spec(TINY), load_submission(GOOD)
+    executor = NewestFirst(WorkerConfig(spec_path=TINY, submission_path=GOOD))
+    campaign = Campaign(spec)
+    try:
+        records = campaign.run(executor, lambda r: None)
+    finally:
+        executor.close()
+    started = [k.split("/")[3] for k in executor.order if k.startswith("2-optimized")]
+    assert started[0] == "patch" and started[-1] == "rotation"  # the spec's second search ran first
+    again = summarize(records, spec, submission, campaign.logs, summary["provenance"])
+    assert [(s["task"], s["variation"]) for s in again["searches"]] == [(0, "rotation"), (0, "patch")]
+    assert again["searches"] == summary["searches"] and again["suites"] == summary["suites"]
