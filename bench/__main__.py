@@ -93,10 +93,13 @@ def stock_env():
 
 
 def step_pair(drawing: Drawing, repeats: int) -> tuple[float, float]:
-    """Seconds per step of evabench (step + observe) and of LIBERO's OffScreenRenderEnv.step, same actions."""
+    """Seconds per step of evabench (step + observe) and of LIBERO's OffScreenRenderEnv.step, same actions;
+    LIBERO's loop runs in a process of its own (bench/libero_loop.py says why), one step per line sent."""
     from evabench.scene import LiberoScene
 
-    env = stock_env()
+    loop = subprocess.Popen([sys.executable, "-m", "bench.libero_loop"], cwd=REPO, stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)  # fmt: skip
+    assert loop.stdout.readline().strip() == "ready", "LIBERO's loop did not start"
     scene = LiberoScene(SUITE, TASK, cameras=(Camera("agentview", SIZE, SIZE), Camera("wrist", SIZE, SIZE)),
                         drawing=drawing)  # fmt: skip
     scene.reset(0)
@@ -106,11 +109,17 @@ def step_pair(drawing: Drawing, repeats: int) -> tuple[float, float]:
         scene.step(next(stream))
         scene.observe()
 
+    def theirs():
+        loop.stdin.write("step\n")
+        loop.stdin.flush()
+        loop.stdout.readline()
+
     try:
-        return interleaved(ours, lambda: env.step(next(stream)), repeats)
+        return interleaved(ours, theirs, repeats)
     finally:
         scene.close()
-        env.close()
+        loop.stdin.close()
+        loop.wait(60)
 
 
 def bench_step(repeats: int) -> None:

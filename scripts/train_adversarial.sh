@@ -8,9 +8,10 @@
 #   scripts/train_adversarial.sh                 # submissions/visuomotor-at
 #   PER_TASK=10 WORK=data/at-small NAME=visuomotor-at-small scripts/train_adversarial.sh
 #
-# Then evaluate it as its baseline was (the search finds its own worst cases):
-#   .venv/bin/evabench run benchmark_specs/eva-libero-lite.yaml --submission submissions/visuomotor-at \
-#     --out data/runs/lite-at --workers 2
+# Then evaluate it as its baseline was (the search finds its own worst cases), on a lite spec the
+# baseline has a result on (README, "Reference policy: visuomotor-at": eva-libero-lite-fast, 1 h 21 min):
+#   .venv/bin/evabench run benchmark_specs/eva-libero-lite-fast.yaml --submission submissions/visuomotor-at \
+#     --out data/runs/lite-fast-at --workers 2
 set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/setup.sh

@@ -217,6 +217,7 @@ def test_every_session_of_a_run_is_recorded_and_a_resume_on_another_cpu_model_is
     assert build.clean, build.rejected
     [page] = (tmp_path / "site" / "policies").glob("*/good.html")
     text = " ".join(re.sub(r"<[^>]+>", " ", page.read_text()).split())
+    assert f"Ran {first['started']} to {summary['provenance']['finished']}" in text  # from the first session on
     assert (f"Sessions resumed: from {first['started']} after 0 episodes, on Some Other CPU Model; "
             f"from {second['started']} after 5 episodes, on {here}") in text  # fmt: skip
 
