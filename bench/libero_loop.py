@@ -7,9 +7,8 @@ last ones, in 18.9 ms a step instead of about 170). A process of its own is what
 
 from __future__ import annotations
 
+import itertools
 import sys
-
-import numpy as np
 
 import evabench  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
 from bench.__main__ import actions, stock_env
@@ -17,7 +16,7 @@ from bench.__main__ import actions, stock_env
 
 def main() -> None:
     env = stock_env()
-    stream = iter(np.tile(actions(50), (10_000, 1)))
+    stream = itertools.cycle(actions(50))  # the actions evabench's side takes, in the same order
     print("ready", flush=True)
     for _ in sys.stdin:
         env.step(next(stream))

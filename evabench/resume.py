@@ -3,13 +3,13 @@
 A run folder holds `run.json` (the resolved spec and submission it was started
 with) beside `episodes.jsonl`, and `sessions.jsonl`, one line per `evabench run`
 that recorded into it (when, on which machine and GL renderer, from which
-commit, after how many episodes), so that a run resumed elsewhere says so. On `--resume` the spec and submission must be
-unchanged (the difference is named otherwise), a torn last line (the run died
-while writing it) is dropped, and every other line must pass its schema and
-digest. The recorded episodes are then handed to the drivers, which replay them
-instead of running them: CMA-ES is deterministic given its seed and the
-fitness it was told, so replaying the recorded generations restores each
-search exactly where it stopped.
+commit, after how many episodes), so that a run resumed elsewhere says so. On
+`--resume` the spec and submission must be unchanged (the difference is named
+otherwise), a torn last line (the run died while writing it) is dropped, and
+every other line must pass its schema and digest. The recorded episodes are
+then handed to the drivers, which replay them instead of running them: CMA-ES
+is deterministic given its seed and the fitness it was told, so replaying the
+recorded generations restores each search exactly where it stopped.
 """
 
 from __future__ import annotations

@@ -391,14 +391,15 @@ class Campaign:
         clean = [self.clean_driver(s, t) for s, t in self.tasks()]
         self._drive(clean, executor, on_record, take, progress)
         searched = [(s, t, v) for s, t in self.tasks() for v in self.variations_for(s.name, t)]
-        arms = [None, *(arm.name for arm in self.spec.protocol.ablation_arms)]
         variation = [self.variation_driver(s, t, v) for s, t, v in searched]
         variation += [self.arm_driver(s, t, v, arm) for arm in self.spec.protocol.ablation_arms for s, t, v in searched]
         self._drive(variation, executor, on_record, take, progress)
         # A search's log is made when its random episodes are in, which with several workers depends on timing:
         # the summary lists them in the plan's order instead, the same on every executor and in a replay.
-        plan = {(s.name, t, v, arm): n for n, (arm, (s, t, v)) in enumerate((a, st) for a in arms for st in searched)}
-        self.logs.sort(key=lambda log: plan[(log.suite, log.task, log.variation, log.arm)])
+        arms = [None, *(arm.name for arm in self.spec.protocol.ablation_arms)]  # as the drivers are made
+        plan = [(s.name, t, v, arm) for arm in arms for s, t, v in searched]
+        position = {search: n for n, search in enumerate(plan)}
+        self.logs.sort(key=lambda log: position[(log.suite, log.task, log.variation, log.arm)])
         return all_records
 
     def _drive(self, drivers: list[Driver], executor, on_record, take, progress) -> None:
@@ -615,13 +616,12 @@ def run_benchmark(
             raise UserError(f"cannot write the run folder {out}: {exc.strerror or exc}") from None
     sessions = resuming.begin_session(out, len(done), started, code)
     if resume:
-        from evabench.summary import cpu_model
-
-        elsewhere = resuming.other_cpus(sessions[:-1], cpu_model())
+        here = sessions[-1]["machine"]["cpu"]
+        elsewhere = resuming.other_cpus(sessions[:-1], here)
         if elsewhere:
             print(
                 f"warning: {out} was recorded so far on {' and '.join(repr(c) for c in elsewhere)}, and this machine "
-                f"is {cpu_model()!r}: its episodes may differ from theirs in their last digits, and `evabench "
+                f"is {here!r}: its episodes may differ from theirs in their last digits, and `evabench "
                 "verify` will compare outcomes only",
                 file=sys.stderr,
             )

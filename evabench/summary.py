@@ -172,9 +172,11 @@ def provenance(
     """Where and with what a run ran; `git` is `code_version()` taken when this invocation began.
 
     `sessions` (resume.begin_session) lists every invocation that recorded into the run, this one last:
-    the rest of the provenance describes this one.
+    the rest of the provenance describes this one (its machine and GL strings as its session measured them).
     """
     from evabench.render import gl_strings
+
+    current = sessions[-1] if sessions else {"machine": machine(), "gl": gl_strings()}
 
     versions = {}
     for name in PACKAGES:
@@ -190,9 +192,9 @@ def provenance(
         "python": platform.python_version(),
         "packages": versions,
         "mujoco_gl": os.environ.get("MUJOCO_GL"),
-        "gl": gl_strings(),
+        "gl": current["gl"],
         "render": dataclasses.asdict(spec.render),
-        "machine": machine(),
+        "machine": current["machine"],
         "executor": {"kind": executor, "workers": workers},
         "command": argv,
         "started": started.isoformat(timespec="seconds"),

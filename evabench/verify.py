@@ -213,8 +213,7 @@ def version_warnings(summary) -> list[str]:
             f"CPU: recorded on '{recorded_cpu}', verifying on '{cpu_model()}' (llvmpipe and torch compute differently "
             "on another CPU model: actions may differ in their last digits, so only outcomes are compared)"
         )
-    unrecorded = [s for s in summary["provenance"].get("sessions", []) if s.get("unrecorded")]
-    if unrecorded:
+    if any(s.get("unrecorded") for s in summary["provenance"].get("sessions", [])):
         out.append("the run was resumed from episodes whose machine nobody recorded (made before sessions.jsonl)")
     return out
 
