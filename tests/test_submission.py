@@ -140,7 +140,7 @@ def test_a_policy_that_fails_to_load_names_the_submission_and_its_entry(submissi
     )
 
 
-README_POLICY = """
+REFERENCE_POLICY = """
 import numpy as np
 from evabench.policy import PolicyInterface
 from evabench.render import Camera
@@ -160,17 +160,17 @@ class MyPolicy:
 """
 
 
-def test_the_readmes_submission_example_loads_and_its_name_error_is_the_one_quoted(tmp_path):
-    """What README's 'Plug in a policy' shows: its submission.yaml (digest filled in) loads, `license` and all,
-    and a name that differs from its folder's gets the error line README quotes."""
+def test_the_plugin_references_submission_example_loads_and_its_name_error_is_the_one_quoted(tmp_path):
+    """What docs/plugins.md's 'The submission file' shows: its submission.yaml (digest filled in) loads, `license`
+    and all, and a name that differs from its folder's gets the error line the page quotes."""
     import re
 
-    readme = (REPO / "README.md").read_text()
-    example = re.search(r"```yaml\n(name: my-vla\b.*?)```", readme, re.S).group(1)
-    quoted = re.search(r"`(submissions/my-vla/submission\.yaml: name: [^`]*)`", readme).group(1)
+    reference = (REPO / "docs" / "plugins.md").read_text()
+    example = re.search(r"```yaml\n(name: my-vla\b.*?)```", reference, re.S).group(1)
+    quoted = re.search(r"`(submissions/my-vla/submission\.yaml: name: [^`]*)`", reference).group(1)
     folder = tmp_path / "submissions" / "my-vla"
     folder.mkdir(parents=True)
-    (folder / "policy.py").write_text(README_POLICY)
+    (folder / "policy.py").write_text(REFERENCE_POLICY)
     (folder / "weights.pt").write_bytes(b"not really weights")
     digest = hashlib.sha256(b"not really weights").hexdigest()
     text, filled = re.subn(r"sha256: <[^>]*>", f"sha256: {digest}", example)
