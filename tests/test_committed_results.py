@@ -59,7 +59,7 @@ def test_a_committed_result_reproduces(folder: Path, trusted_specs):
     assert len(report.rows) == SAMPLE
     # Measured 2026-12-20: a result recorded on an Intel Xeon, re-run on an AMD EPYC with the same packages,
     # differs in the visuomotor policy's first action by about 1e-4, so its trajectories drift apart. Verify
-    # then compares outcomes only (README, Reproducibility); on the recording CPU model, everything.
+    # then compares outcomes only (docs/reproducibility.md); on the recording CPU model, everything.
     assert report.ok, [(row["key"], row["same"]) for row in report.rows if not row["agree"]]
 
 
