@@ -83,6 +83,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="which episodes are sampled")
     p.add_argument("--spec", type=Path, help="the spec file (default: the one the run names)")
     p.add_argument("--submission", type=Path, help="the submission (default: the one the run names)")
+    p.add_argument(
+        "--replay", action="store_true",
+        help="also replay every episode from its recorded actions, with no policy and no rendering",
+    )  # fmt: skip
+    p.add_argument("--workers", type=int, help="processes for --replay (default: one per CPU)")
     p.set_defaults(handler=cmd_verify)
 
     p = sub.add_parser(
@@ -162,7 +167,10 @@ def cmd_run(args: argparse.Namespace) -> int:
 def cmd_verify(args: argparse.Namespace) -> int:
     from evabench.verify import print_report, verify_run
 
-    report = verify_run(args.run, args.sample, args.seed, args.spec, args.submission)
+    if args.workers is not None and args.workers < 1:
+        raise UserError("--workers must be at least 1")
+    report = verify_run(args.run, args.sample, args.seed, args.spec, args.submission, replay=args.replay,
+                        workers=args.workers)  # fmt: skip
     print_report(report, args.run)
     return 0 if report.ok else 1
 

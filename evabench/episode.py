@@ -12,11 +12,12 @@ import signal
 import threading
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
+from evabench import records as rec
 from evabench.errors import UserError
 from evabench.policy import OLD_ACT_BATCH, TaskContext, act_batch_takes_tasks, as_action_chunk
 from evabench.scene import EpisodeStart, LiberoScene
@@ -40,6 +41,12 @@ class EpisodeResult:
     act_calls: int
     act_seconds: float
     """Total time spent inside the policy's act()."""
+    states: list[str] = field(default_factory=list)
+    """(steps + 1): digests of the simulator state after the reset and settling, then after every step."""
+    observations: list[str] = field(default_factory=list)
+    """One digest per act call: of the observation handed to the policy (records.observation_digest)."""
+    observation_steps: list[int] = field(default_factory=list)
+    """The step (actions executed so far) of each act call."""
 
 
 def call_with_timeout(fn: Callable[[], Any], seconds: float | None) -> Any:
@@ -105,6 +112,9 @@ def run_episode(
     scene.settle(wait_steps)
     actions: list[np.ndarray] = []
     eef = [scene.proprio()["eef_pos"]]
+    states = [scene.state_digest()]
+    seen: list[str] = []
+    seen_at: list[int] = []
     error: str | None = None
     success = False
     calls, act_seconds = 0, 0.0
@@ -118,6 +128,8 @@ def run_episode(
     while error is None and len(actions) < max_steps:
         if not queue:
             observation = scene.observe(privileged=interface.privileged)
+            seen.append(rec.observation_digest(observation))
+            seen_at.append(len(actions))
             t0 = time.perf_counter()
             try:
                 chunk = as_action_chunk(call_with_timeout(lambda obs=observation: policy.act(obs), call_timeout))
@@ -135,6 +147,7 @@ def run_episode(
         scene.step(action)
         actions.append(action)
         eef.append(scene.proprio()["eef_pos"])
+        states.append(scene.state_digest())
         if observer:
             observer(scene, len(actions))
         if scene.success():
@@ -150,6 +163,9 @@ def run_episode(
         wall_seconds=time.perf_counter() - began,
         act_calls=calls,
         act_seconds=act_seconds,
+        states=states,
+        observations=seen,
+        observation_steps=seen_at,
     )
 
 
@@ -181,7 +197,8 @@ def run_episodes_batched(
         scene.settle(wait)
         task = dataclasses.replace(task, slot=slot)
         states.append({"scene": scene, "task": task, "start": start, "actions": [], "eef": [scene.proprio()["eef_pos"]],
-                       "queue": [], "error": None, "success": False, "done": False})  # fmt: skip
+                       "states": [scene.state_digest()], "seen": [], "seen_at": [], "queue": [], "error": None,
+                       "success": False, "done": False})  # fmt: skip
         try:
             call_with_timeout(lambda t=task: policy.reset(t), call_timeout)
         except Exception as exc:
@@ -198,6 +215,9 @@ def run_episodes_batched(
         asking = [s for s in active if not s["queue"]]
         if asking:
             observations = [s["scene"].observe(privileged=interface.privileged) for s in asking]
+            for s, observation in zip(asking, observations, strict=True):
+                s["seen"].append(rec.observation_digest(observation))
+                s["seen_at"].append(len(s["actions"]))
             tasks = [s["task"] for s in asking]
             t0 = time.perf_counter()
             try:
@@ -225,6 +245,7 @@ def run_episodes_batched(
             s["scene"].step(action)
             s["actions"].append(action)
             s["eef"].append(s["scene"].proprio()["eef_pos"])
+            s["states"].append(s["scene"].state_digest())
             if s["scene"].success():
                 s.update(success=True, done=True)
             elif len(s["actions"]) >= s["limit"]:
@@ -241,6 +262,9 @@ def run_episodes_batched(
             wall_seconds=wall / len(states),
             act_calls=calls,
             act_seconds=act_seconds / len(states),
+            states=s["states"],
+            observations=s["seen"],
+            observation_steps=s["seen_at"],
         )  # fmt: skip
         for s in states
     ]

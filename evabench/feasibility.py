@@ -354,10 +354,13 @@ def carry_over(run: Path, records: list[dict[str, Any]], summary: dict[str, Any]
     return None
 
 
-def rerun_sample(run: Path, spec, summary: dict[str, Any], records: list[dict[str, Any]], n: int, seed: int):
+def rerun_sample(run: Path, spec, summary: dict[str, Any], records: list[dict[str, Any]], n: int, seed: int,
+                 *, outcome_only: bool = False):  # fmt: skip
     """Up to `n` labels the oracle ran, drawn reproducibly for `seed`, run again by the oracle that made them
     (the one at the summary's `oracle_path`, else submissions/oracle, if its identity matches); returns rows
-    comparing outcome, steps and action hash, and a warning when they cannot be re-run. For `evabench verify`."""
+    comparing outcome, steps and action hash, and a warning when they cannot be re-run. For `evabench verify`.
+    With `outcome_only` (labelled on another CPU, where the physics differs in its last digits and so do the
+    oracle's actions) a row agrees when its outcome, which is what the label is, does."""
     from evabench.seeding import derive_rng
     from evabench.submission import load_submission
     from evabench.work import Worker, WorkerConfig, job_from
@@ -387,7 +390,8 @@ def rerun_sample(run: Path, spec, summary: dict[str, Any], records: list[dict[st
                 "actions_sha256": rec.actions_sha256(outcome.actions),
             }
             same = {k: again[k] == line[k] for k in again}
-            rows.append({"key": line["key"], "label": line["label"], "same": same, "agree": all(same.values())})
+            agree = same["success"] if outcome_only else all(same.values())
+            rows.append({"key": line["key"], "label": line["label"], "same": same, "agree": agree})
     finally:
         worker.close()
     return rows, []

@@ -38,6 +38,40 @@ def actions_sha256(actions: np.ndarray) -> str:
     return hashlib.sha256(np.ascontiguousarray(actions, dtype="<f8").tobytes()).hexdigest()
 
 
+SHORT_DIGEST = 16
+"""Hex digits of the per-step digests a record keeps (64 bits: a path that differs is told apart, not proved)."""
+
+
+def short_digest(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()[:SHORT_DIGEST]
+
+
+def observation_digest(observation: Any) -> str:
+    """A digest of what a policy was handed: every image, the proprioception and the privileged state, by name.
+
+    Two observations with the same digest hold the same bytes; where a re-run's digest first differs from
+    the record's is where its inputs first differed (the renderer, or the physics before it).
+    """
+    h = hashlib.sha256()
+
+    def add(name: str, value: Any) -> None:
+        array = np.ascontiguousarray(value)
+        h.update(f"{name}:{array.dtype.str}:{array.shape}:".encode())
+        h.update(array.tobytes())
+
+    for name, image in sorted(observation.images.items()):
+        add(f"images/{name}", image)
+    for name, value in sorted(observation.proprio.items()):
+        add(f"proprio/{name}", value)
+    for group in ("objects", "sites"):
+        for name, fields in sorted(getattr(observation, group).items()):
+            for field_name, value in sorted(fields.items()):
+                add(f"{group}/{name}/{field_name}", value)
+    for name, value in sorted(observation.joints.items()):
+        add(f"joints/{name}", np.float64(value))
+    return h.hexdigest()[:SHORT_DIGEST]
+
+
 def downsample(points: np.ndarray, n: int = TRAJECTORY_POINTS) -> list[list[float]]:
     """At most n evenly spaced points of a trajectory, first and last included, rounded to 0.1 mm."""
     if len(points) == 0:

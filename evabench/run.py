@@ -111,6 +111,10 @@ def job_key(
     return f"{PHASES.index(phase)}-{phase}/{suite}/{task:02d}/{label}/{gen}/{index:04d}"
 
 
+PLAN_TOLERANCE = 1e-9
+"""How far (in normalized units) a recorded candidate may be from the one planned now and still be it."""
+
+
 @dataclass
 class SearchLog:
     """What one (task, variation) search did, for the summary."""
@@ -345,6 +349,9 @@ class Campaign:
             "error": outcome.error,
             "steps": outcome.steps,
             "actions_sha256": rec.actions_sha256(outcome.actions),
+            "actions": outcome.actions.tolist(),
+            "states": outcome.states,
+            "observations": outcome.observations,
             "eef": rec.downsample(outcome.eef),
             "applied": outcome.applied,
             "objective": None,
@@ -353,9 +360,7 @@ class Campaign:
         }
         if job.arm is not None:  # only then: the records of specs without arms keep their digests
             record["arm"] = job.arm
-        if job.phase == "clean":
-            record["actions"] = np.round(outcome.actions, 12).tolist()
-        else:
+        if job.phase != "clean":
             suite = self.spec.suite(job.suite)
             reference = self.references[(job.suite, job.task, job.init)]
             terms = objective(reference, outcome.actions, not outcome.success,
@@ -370,10 +375,19 @@ class Campaign:
 
     @staticmethod
     def _check_replay(job: EpisodeJob, record: dict[str, Any]) -> None:
-        """A recorded episode must be the one the plan asks for now (same init state and parameters)."""
-        planned = list(job.z) if job.z is not None else None
-        if (record["init"], record["params_normalized"], record["seed"], record["wait_steps"]) != (
-            job.init, planned, job.seed, job.wait_steps
+        """A recorded episode must be the one the plan asks for now (same init state and parameters).
+
+        Parameters are compared to PLAN_TOLERANCE: the search's linear algebra (numpy on OpenBLAS, whose
+        kernels depend on the CPU) plans the same candidates to about 1e-14 on another CPU, not bit for bit
+        (measured: 7e-14 at most over the committed results, recorded with AVX-512, planned without).
+        """
+        recorded, planned = record["params_normalized"], job.z
+        same_params = (recorded is None) == (planned is None) and (
+            planned is None or (len(recorded) == len(planned) and np.allclose(recorded, planned, rtol=0,
+                                                                               atol=PLAN_TOLERANCE))
+        )  # fmt: skip
+        if not same_params or (record["init"], record["seed"], record["wait_steps"]) != (
+            job.init, job.seed, job.wait_steps
         ):  # fmt: skip
             raise UserError(
                 f"cannot resume: recorded episode {job.key} differs from the one planned now "

@@ -15,7 +15,6 @@ episodes the scene served before.
 from __future__ import annotations
 
 import copy
-import hashlib
 import xml.etree.ElementTree as ET
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -27,6 +26,7 @@ import numpy as np
 from evabench import memory
 from evabench import suites as libero_suites
 from evabench.errors import UserError
+from evabench.records import short_digest
 from evabench.render import STOCK_DRAWING, AddedLight, Camera, Drawing, SceneRenderer
 from evabench.seeding import derive_seed, isolated_global_rng
 from evabench.variations import Variation, make_variation
@@ -402,7 +402,8 @@ class LiberoScene:
         return np.concatenate([[d.time], d.qpos, d.qvel, d.act, d.qacc_warmstart, d.ctrl])
 
     def state_digest(self) -> str:
-        return hashlib.sha256(self.sim_state().tobytes()).hexdigest()
+        """A short digest of `sim_state()`, as episode records keep one per step."""
+        return short_digest(self.sim_state().tobytes())
 
     def close(self) -> None:
         if self.renderer is not None:

@@ -219,16 +219,24 @@ def code_version() -> dict[str, Any]:
     return {"commit": commit.stdout.strip(), "dirty": bool(status.stdout.strip())}
 
 
+#: The instruction-set extensions that change which kernels numpy's OpenBLAS, llvmpipe and torch run.
+CPU_FEATURES = ("avx2", "fma", "avx512f")
+
+
 def cpu_model() -> str:
-    """The CPU's model name: llvmpipe and torch take other code paths on another model, so results differ in
-    their last digits (README, Reproducibility)."""
+    """The CPU's model name and its kernel-choosing extensions, e.g. 'AMD EPYC [avx2 fma]': llvmpipe, OpenBLAS
+    and torch take other code paths on another model, and two machines that report the same name may differ
+    in AVX-512 (measured: an 'AMD EPYC' with avx512f and one without plan the same search to 1e-14, not bit for
+    bit). Provenance written before 2026-12-21 holds the name alone, which never equals this."""
+    fields: dict[str, str] = {}
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
+            key, _, value = line.partition(":")
+            fields.setdefault(key.strip(), value.strip())  # the first CPU's
     except OSError:
         pass
-    return platform.processor()
+    name, flags = fields.get("model name") or platform.processor(), set(fields.get("flags", "").split())
+    return f"{name} [{' '.join(f for f in CPU_FEATURES if f in flags) or 'none of ' + ' '.join(CPU_FEATURES)}]"
 
 
 def _gpu() -> str | None:

@@ -13,11 +13,18 @@ for a run recorded on another CPU model only outcomes are compared too, every
 one of them (llvmpipe and torch compute differently there, so the actions
 differ in their last digits and the paths drift), and verify says so.
 Up to N feasibility labels are re-run by their oracle too (feasibility.rerun_sample).
+
+Replay (`--replay`, evabench.replay): every episode's recorded actions are
+stepped again with no policy and no rendering, so a result is checked where
+its model cannot run. The sampled episodes are replayed in any case: a re-run
+that differs from its record is then explained, from the first step at which
+the simulator state, the policy's inputs or its actions differ (`why`).
 """
 
 from __future__ import annotations
 
 import json
+import math
 import time
 from collections import defaultdict
 from dataclasses import dataclass, field
@@ -29,7 +36,9 @@ import numpy as np
 
 from evabench import records as rec
 from evabench.errors import UserError, clip
+from evabench.replay import Replayed, first_mismatch, replay_records
 from evabench.resume import other_cpus
+from evabench.run import PLAN_TOLERANCE
 from evabench.seeding import derive_rng
 from evabench.summary import cpu_model
 
@@ -48,10 +57,15 @@ class VerifyReport:
     stochastic: bool = False
     recorded_cpu: str | None = None
     """The CPU model the run was recorded on, where it is not this machine's: then only outcomes are compared."""
+    replayed: list[Replayed] = field(default_factory=list)
+    """Every episode replayed from its actions (`--replay`; evabench.replay)."""
+    replay_seconds: float | None = None
+    differences: list[str] = field(default_factory=list)
+    """Replayed episodes whose outcome differs on this machine's other platform class (not tampering)."""
 
     @property
     def ok(self) -> bool:
-        if self.problems or not all(r["agree"] for r in self.label_rows):
+        if self.problems or self.differences or not all(r["agree"] for r in self.label_rows):
             return False
         if self.stochastic:
             return self.agreement >= STOCHASTIC_AGREEMENT
@@ -59,11 +73,30 @@ class VerifyReport:
 
     @property
     def verdict(self) -> str:
+        """One line: whether the result holds up, and what was compared to say so."""
+        checked = []
+        if self.replayed:
+            replayable = [r for r in self.replayed if r.replayable]
+            identical = sum(r.identical for r in replayable)
+            text = f"{len(replayable)} episodes replayed from their actions"
+            text += ", every one identical" if identical == len(replayable) else f", {identical} identical"
+            if len(replayable) < len(self.replayed):
+                text += f" ({len(self.replayed) - len(replayable)} keep no actions)"
+            checked.append(text)
+        if self.rows:
+            same = sum(all(r["same"].values()) for r in self.rows)
+            text = f"{len(self.rows)} re-run with the policy"
+            text += ", every one identical" if same == len(self.rows) else f", {same} identical"
+            explained = [r["why"] for r in self.rows if r.get("why")]
+            if explained and same < len(self.rows):
+                text += f" (the others: {'; '.join(dict.fromkeys(explained))})"
+            checked.append(text)
+        detail = f": {'; '.join(checked)}" if checked else " (integrity only)"
         if not self.ok:
-            return "NOT verified"
+            return "NOT verified" + detail
         if self.recorded_cpu and self.rows and not all(all(r["same"].values()) for r in self.rows):
-            return "verified by outcome (recorded on another CPU model, where actions differ in their last digits)"
-        return "verified"
+            return "verified by outcome (recorded on another CPU model)" + detail
+        return "verified" + detail
 
     @property
     def agreement(self) -> float:
@@ -180,9 +213,22 @@ def check_integrity(run: Path, spec, submission, summary, manifest, records) -> 
         return problems
     again = summarize(replayed, spec, submission, campaign.logs, summary["provenance"])
     for section in ("suites", "searches", "arms", "arm_searches"):
-        if again.get(section) != summary.get(section):
+        if not same_numbers(again.get(section), summary.get(section)):
             problems.append(f"summary.json: '{section}' does not follow from the episodes (the summary was edited)")
     return problems + check_labels(run, summary, records)
+
+
+def same_numbers(a: Any, b: Any, tolerance: float = PLAN_TOLERANCE) -> bool:
+    """Equal JSON values, floats to a relative `tolerance` (a search's distributions are planned to about
+    1e-14 on another CPU: run.PLAN_TOLERANCE); everything else exactly."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(same_numbers(a[k], b[k], tolerance) for k in a)
+    if isinstance(a, list) and isinstance(b, list):
+        return len(a) == len(b) and all(same_numbers(x, y, tolerance) for x, y in zip(a, b, strict=True))
+    if isinstance(a, float) or isinstance(b, float):
+        numbers = all(isinstance(v, int | float) and not isinstance(v, bool) for v in (a, b))
+        return numbers and math.isclose(a, b, rel_tol=tolerance, abs_tol=1e-12)
+    return a == b
 
 
 def version_warnings(summary) -> list[str]:
@@ -246,9 +292,69 @@ def sample(records: list[dict[str, Any]], n: int, seed: int) -> list[dict[str, A
     return chosen
 
 
+def replay_findings(rows: list[Replayed], same_platform: bool) -> tuple[list[str], list[str]]:
+    """What replayed episodes show: problems (what cannot hold on any machine, or on the recording platform
+    class) and, recorded elsewhere, the outcome differences that the other platform may explain."""
+    problems, differences = [], []
+    for row in rows:
+        where = f"episodes.jsonl: {row.key}"
+        problems += [f"{where}: {p}" for p in row.problems]
+        if not row.replayable or row.problems:
+            continue
+        told = []
+        if not row.outcome_same:
+            told.append(f"its actions give {'success' if row.success else 'failure'} at step {row.steps}")
+        if row.first_difference is not None:
+            told.append(f"its recorded states do not follow from its actions from step {row.first_difference}")
+        elif row.path_mm is None or row.path_mm > 0:
+            off = "it ends elsewhere" if row.path_mm is None else f"up to {row.path_mm:g} mm off"
+            told.append(f"its recorded path does not follow from its actions ({off})")
+        if not row.applied_same:
+            told.append("its variation's recorded effect is not what its parameters give")
+        if not told:
+            continue
+        if same_platform:
+            problems.append(f"{where}: replayed, {'; '.join(told)}")
+        elif not row.outcome_same:
+            differences.append(f"{where}: replayed on another CPU model, {'; '.join(told)}")
+    return problems, differences
+
+
+def why_differs(record: dict[str, Any], again, replay: Replayed | None) -> str | None:
+    """Where a policy re-run first left its record: the physics, the policy's inputs (the renderer), or its
+    actions on identical inputs (its numerics); None where the record keeps no digests to tell."""
+    if "observations" not in record or "states" not in record:
+        return None
+    if replay is not None and (replay.problems or replay.first_difference is not None):
+        step = replay.first_difference
+        return "the physics differs (replay)" + (f" from step {step}" if step is not None else "")
+    first = first_mismatch(record["states"], again.states)
+    calls = first_mismatch(record["observations"], again.observations)
+    recorded = np.array(record["actions"], dtype=np.float64).reshape(-1, 7)
+    action = first_mismatch([a.tobytes() for a in recorded], [a.tobytes() for a in again.actions])
+    call_step = again.observation_steps[min(calls, len(again.observation_steps) - 1)] if calls is not None else None
+    events = [(s, w) for s, w in ((first, "state"), (call_step, "inputs"), (action, "actions")) if s is not None]
+    if not events:
+        return "identical inputs, actions and states at every step"
+    step, what = min(events, key=lambda e: (e[0], ("state", "inputs", "actions").index(e[1])))
+    if what == "state":
+        return f"the physics differs from step {step}"
+    if what == "inputs":
+        return f"the policy's inputs differ from step {step} on an identical simulator state (the renderer)"
+    return f"the policy's actions differ from step {step} on identical inputs (its numerics)"
+
+
 def verify_run(
-    run: Path, n: int, seed: int = 0, spec_path: Path | None = None, submission_path: Path | None = None
+    run: Path,
+    n: int,
+    seed: int = 0,
+    spec_path: Path | None = None,
+    submission_path: Path | None = None,
+    *,
+    replay: bool = False,
+    workers: int | None = None,
 ) -> VerifyReport:
+    """Check a run folder: integrity always; every episode replayed with `replay`; n re-run with the policy."""
     from evabench.feasibility import rerun_sample
     from evabench.spec import load_spec
     from evabench.submission import load_submission
@@ -264,6 +370,19 @@ def verify_run(
     report.problems += check_integrity(run, spec, submission, summary, manifest, records)
     report.warnings = version_warnings(summary)
     report.recorded_cpu = other_cpu(summary)
+    if report.problems:
+        return report
+    chosen = sample(records, n, seed) if n > 0 else []
+    to_replay = records if replay else chosen
+    if to_replay:
+        began = time.perf_counter()
+        rows = replay_records(spec.source, to_replay, workers=workers)
+        report.replay_seconds = time.perf_counter() - began
+        problems, report.differences = replay_findings(rows, report.recorded_cpu is None)
+        report.problems += problems
+        if replay:
+            report.replayed = rows
+    by_key = {row.key: row for row in rows} if to_replay else {}
     if n <= 0 or report.problems:
         return report
     worker = Worker(WorkerConfig(spec_path=spec.source, submission_path=submission.folder))
@@ -271,7 +390,7 @@ def verify_run(
     outcome_only = report.stochastic or report.recorded_cpu is not None
     began = time.perf_counter()
     try:
-        for record in sample(records, n, seed):
+        for record in chosen:
             outcome = worker.run(job_from(record, spec))
             again = {
                 "success": outcome.success,
@@ -287,11 +406,16 @@ def verify_run(
                 and np.allclose(again["eef"], record["eef"], atol=1e-4),
             }
             agree = same["success"] if outcome_only else all(same.values())
-            report.rows.append({"key": record["key"], "recorded": record, "again": again, "same": same, "agree": agree})
+            why = why_differs(record, outcome, by_key.get(record["key"])) if not all(same.values()) else None
+            report.rows.append({"key": record["key"], "recorded": record, "again": again, "same": same, "agree": agree,
+                                "why": why})  # fmt: skip
     finally:
         worker.close()
     report.seconds_per_episode = (time.perf_counter() - began) / max(1, len(report.rows))
-    report.label_rows, warnings = rerun_sample(run, spec, summary, records, n, seed)
+    # Labels are made after the run, by a command whose machine the summary does not keep: where any of the
+    # run's sessions is another CPU's, so may the labelling's have been.
+    report.label_rows, warnings = rerun_sample(run, spec, summary, records, n, seed,
+                                               outcome_only=report.recorded_cpu is not None)  # fmt: skip
     report.warnings += warnings
     return report
 
@@ -301,6 +425,10 @@ def print_report(report: VerifyReport, run: Path) -> None:
         print(f"warning: {warning}")
     for problem in report.problems:
         print(f"TAMPERED: {problem}")
+    for difference in report.differences:
+        print(f"DIFFERS: {difference}")
+    if report.replayed:
+        print_replay(report)
     width = max([58] + [len(row["key"]) for row in report.rows] + [len(_label_key(row)) for row in report.label_rows])
     if report.rows:
         print(f"{'episode':{width}s} {'success':>9s} {'steps':>9s} {'actions':>8s} {'path':>5s}")
@@ -325,6 +453,27 @@ def print_report(report: VerifyReport, run: Path) -> None:
             print(f"{_label_key(row):{width}s} {mark['success']:>9s} {mark['steps']:>9s} "
                   f"{mark['actions_sha256']:>8s}")  # fmt: skip
     print(f"{run}: {report.verdict}")
+
+
+def print_replay(report: VerifyReport) -> None:
+    """A line for each replayed episode that is not identical to its record, then the counts."""
+    rows = report.replayed
+    odd = [r for r in rows if r.replayable and not r.identical]
+    if odd:
+        width = max(len(r.key) for r in odd)
+        print(f"{'replayed episode':{width}s} {'outcome':>8s} {'first state off':>15s} {'path (mm)':>9s}")
+        for r in odd:
+            first = "-" if r.first_difference is None else str(r.first_difference)
+            path = "ends elsewhere" if r.path_mm is None else f"{r.path_mm:g}"
+            print(f"{r.key:{width}s} {'=' if r.outcome_same else '!':>8s} {first:>15s} {path:>9s}")
+    replayable = [r for r in rows if r.replayable]
+    notes = sorted({r.note for r in rows if r.note})
+    text = (
+        f"{len(replayable)} of {len(rows)} episodes replayed from their actions in {report.replay_seconds:.0f} s: "
+        f"{sum(r.identical for r in replayable)} identical, {sum(r.outcome_same for r in replayable)} with the "
+        "recorded outcome"
+    )
+    print(text + (f" ({'; '.join(notes)})" if notes else ""))
 
 
 def _label_key(row) -> str:

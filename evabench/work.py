@@ -85,6 +85,19 @@ class Outcome:
     applied: dict[str, Any] = field(default_factory=dict)
     wall_seconds: float = 0.0
     act_seconds: float = 0.0
+    states: list[str] = field(default_factory=list)
+    """Digests of the simulator state after the reset, then after every step (EpisodeResult.states)."""
+    observations: list[str] = field(default_factory=list)
+    """A digest of each observation handed to the policy (EpisodeResult.observations)."""
+    observation_steps: list[int] = field(default_factory=list)
+    """The step of each act call (not recorded: where a re-run's inputs first differ)."""
+
+    @classmethod
+    def of(cls, result) -> Outcome:
+        """The outcome of an episode.EpisodeResult."""
+        return cls(result.success, result.steps, result.error, result.actions, result.eef, result.start.applied,
+                   result.wall_seconds, result.act_seconds, result.states, result.observations,
+                   result.observation_steps)  # fmt: skip
 
 
 class Job(Protocol):
@@ -178,10 +191,7 @@ class Worker:
         results = run_episodes_batched(scenes, self.policy, episodes, max_steps=[j.max_steps for j in jobs],
                                        call_timeout=self.submission.call_timeout,
                                        wait_steps=[j.wait_steps for j in jobs])  # fmt: skip
-        return [
-            Outcome(r.success, r.steps, r.error, r.actions, r.eef, r.start.applied, r.wall_seconds, r.act_seconds)
-            for r in results
-        ]
+        return [Outcome.of(r) for r in results]
 
     def run(self, job: EpisodeJob) -> Outcome:
         began = time.perf_counter()
@@ -200,16 +210,7 @@ class Worker:
             )
         except Exception as exc:  # a scene fault: recorded, the run goes on
             return job.failed(f"episode failed: {last_line(exc)}", time.perf_counter() - began)
-        return Outcome(
-            success=result.success,
-            steps=result.steps,
-            error=result.error,
-            actions=result.actions,
-            eef=result.eef,
-            applied=result.start.applied,
-            wall_seconds=result.wall_seconds,
-            act_seconds=result.act_seconds,
-        )
+        return Outcome.of(result)
 
     def close(self) -> None:
         """Close the scenes, then the policy (its optional `close()`: connections, processes, memory)."""

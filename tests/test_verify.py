@@ -211,7 +211,8 @@ def test_a_run_recorded_on_another_cpu_model_is_named_and_compared_by_outcome(fi
     assert report.recorded_cpu == "Some Other CPU Model"
     [warning] = [w for w in report.warnings if w.startswith("CPU")]
     assert "'Some Other CPU Model'" in warning and f"'{cpu_model()}'" in warning
-    assert report.ok and report.verdict == "verified"  # the same episodes still agree bit for bit here
+    assert report.ok  # the same episodes still agree bit for bit here
+    assert report.verdict == "verified: 3 re-run with the policy, every one identical"
 
     # Actions that differ (another gain stands in for another CPU's arithmetic): compared by outcome only there,
     # and the same difference fails on the recording CPU model.
@@ -222,6 +223,10 @@ def test_a_run_recorded_on_another_cpu_model_is_named_and_compared_by_outcome(fi
     elsewhere = verify_run(copy, 6, submission_path=sub)
     assert not any(r["same"]["actions"] for r in elsewhere.rows)
     assert all(r["same"]["success"] and r["agree"] for r in elsewhere.rows)  # the toy's 6-step episodes all fail
+    # Told apart from the record's digests: the same inputs at the first call, other actions.
+    assert {r["why"] for r in elsewhere.rows} == {
+        "the policy's actions differ from step 0 on identical inputs (its numerics)"
+    }
     assert elsewhere.ok
     print_report(elsewhere, copy)
     assert "verified by outcome (recorded on another CPU model" in capsys.readouterr().out

@@ -1,0 +1,139 @@
+"""Replay: every recorded episode's actions stepped again with no policy and no rendering give its record; a
+result resealed with evabench's own functions after outcomes were flipped or actions edited is caught, each
+changed episode named."""
+
+import json
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from evabench import records as rec
+from evabench.replay import recorded_actions, replay_records
+from evabench.run import run_benchmark
+from evabench.search.objective import objective
+from evabench.spec import load_spec
+from evabench.verify import verify_run
+from tests.conftest import REPO
+from tests.test_run import GOOD, TINY
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory):
+    """The tiny spec's whole protocol (rotation, with its settling, and patch) by the state-only toy policy."""
+    out = tmp_path_factory.mktemp("replayed")
+    run_benchmark(TINY, GOOD, out)
+    return out
+
+
+@pytest.fixture
+def copy(finished, tmp_path):
+    target = tmp_path / "run"
+    shutil.copytree(finished, target)
+    return target
+
+
+def records_of(run):
+    return list(rec.read_records(run / "episodes.jsonl"))
+
+
+def test_every_record_keeps_its_exact_actions_and_a_digest_per_step(finished):
+    records = records_of(finished)
+    assert {r["phase"] for r in records} >= {"clean", "random", "optimized", "best"}
+    for r in records:
+        actions = np.array(r["actions"], dtype=np.float64).reshape(-1, 7)
+        assert len(actions) == r["steps"] and rec.actions_sha256(actions) == r["actions_sha256"]  # lossless
+        assert recorded_actions(r)[1] is None  # read as written
+        assert len(r["states"]) == r["steps"] + 1 and len(set(r["states"])) > 1
+        assert len(r["observations"]) == r["steps"]  # the toy acts every step, one action at a time
+
+
+def test_replaying_every_episode_gives_each_record_bit_for_bit(finished):
+    records = records_of(finished)
+    rows = replay_records(TINY, records, workers=2)
+    assert [row.key for row in rows] == [r["key"] for r in records]
+    assert all(row.identical for row in rows), [row for row in rows if not row.identical]
+    rotated = [r for r in records if r["variation"] == "rotation"]
+    assert rotated and all(r["applied"] for r in rotated)  # the settled pose is compared too
+
+
+def test_verify_replay_is_verified_and_says_what_it_compared(finished):
+    out = subprocess.run(
+        [sys.executable, "-m", "evabench.cli", "verify", str(finished), "--replay", "--sample", "0",
+         "--workers", "1"],
+        capture_output=True, text=True, timeout=900, cwd=REPO,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stdout + out.stderr
+    n = len(records_of(finished))
+    assert f"{n} of {n} episodes replayed from their actions" in out.stdout
+    assert out.stdout.rstrip().endswith(f"verified: {n} episodes replayed from their actions, every one identical")
+
+
+def reseal(run, edit):
+    """Edit records with `edit(records)` (returns the keys it changed), then make everything that evabench
+    checks follow again, with evabench's own functions: each record's objective, action hash and digest, the
+    summary's aggregates and search logs (re-planned from the edited records) and its digest over them."""
+    from evabench.run import Campaign, Selection
+    from evabench.submission import load_submission
+    from evabench.summary import summarize
+    from evabench.verify import _Replay
+
+    spec = load_spec(TINY)
+    records = [{k: v for k, v in r.items() if k not in ("schema", "digest")} for r in records_of(run)]
+    changed = edit(records)
+    clean = {(r["suite"], r["task"], r["init"]): r["actions"] for r in records if r["phase"] == "clean"}
+    for r in records:
+        actions = np.array(r["actions"], dtype=np.float64).reshape(-1, 7)
+        r["actions_sha256"] = rec.actions_sha256(actions)
+        if r["objective"] is not None:
+            suite = spec.suite(r["suite"])
+            reference = np.array(clean[(r["suite"], r["task"], r["init"])], dtype=np.float64).reshape(-1, 7)
+            r["objective"] = objective(
+                reference, actions, not r["success"], spec.protocol.failure_weight(suite.max_steps), suite.max_steps
+            ).as_dict()
+    sealed = [rec.seal(r) for r in records]
+    rec.write_sorted(run / "episodes.jsonl", sealed)
+    summary = json.loads((run / "summary.json").read_text())
+    manifest = json.loads((run / "run.json").read_text())
+    campaign = Campaign(spec, Selection.parse(manifest.get("only"), spec), done={r["key"]: r for r in sealed})
+    replayed = campaign.run(_Replay(), lambda r: None)
+    again = summarize(replayed, spec, load_submission(GOOD), campaign.logs, summary["provenance"])
+    again["frames"] = summary.get("frames", [])
+    (run / "summary.json").write_text(json.dumps(again, indent=1, sort_keys=True) + "\n")
+    assert verify_run(run, 0).ok, "the forgery must pass every integrity check"
+    return changed
+
+
+def test_flipped_outcomes_resealed_are_named_by_replay(copy):
+    def flip(records):  # in phases no later search step depends on, so that the forger need not re-run any
+        failed = [r for r in records if not r["success"] and r["phase"] in ("clean", "random", "best")]
+        chosen = [failed[0], failed[3], failed[-1]]
+        for r in chosen:
+            r["success"] = True
+        return {r["key"] for r in chosen}
+
+    changed = reseal(copy, flip)
+    report = verify_run(copy, 0, replay=True, workers=1)
+    assert not report.ok
+    named = {p.split(": ")[1] for p in report.problems}
+    assert named == changed, report.problems
+    assert all("its actions give failure at step 6" in p for p in report.problems)
+
+
+def test_edited_actions_resealed_are_named_by_replay(copy):
+    def nudge(records):
+        final = [r for r in records if r["phase"] in ("random", "best", "ablation-scale")]
+        chosen = [final[0], final[4], final[-1]]
+        for r in chosen:
+            r["actions"][2][0] += 0.25  # one coordinate of one step
+        return {r["key"] for r in chosen}
+
+    changed = reseal(copy, nudge)
+    report = verify_run(copy, 0, replay=True, workers=1)
+    assert not report.ok
+    assert {p.split(": ")[1] for p in report.problems} == changed, report.problems
+    assert all("its recorded states do not follow from its actions from step 3" in p for p in report.problems)
