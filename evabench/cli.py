@@ -120,6 +120,18 @@ def build_parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     p.set_defaults(handler=cmd_add_result)
 
+    p = sub.add_parser(
+        "check-result", help="check a result filed from elsewhere: integrity, trusted spec, every episode replayed"
+    )
+    p.add_argument("result", type=Path, metavar="RESULT", help="a result folder, leaderboard/<spec>/<name>")
+    p.add_argument(
+        "--specs", type=Path, action="append", metavar="DIR",
+        help="folder of trusted specs, matched by hash (repeatable; default: benchmark_specs)",
+    )  # fmt: skip
+    p.add_argument("--partial", action="store_true", help="the result is filed as partial (part of the spec)")
+    p.add_argument("--workers", type=int, help="processes replaying episodes (default: one per CPU)")
+    p.set_defaults(handler=cmd_check_result)
+
     p = sub.add_parser("check-policy", help="run a policy on real LIBERO observations and report conformance")
     p.add_argument("submission", type=Path, metavar="SUBMISSION", help="submissions/<name> folder")
     p.add_argument("--suite", default="libero_spatial")
@@ -227,6 +239,22 @@ def cmd_add_result(args: argparse.Namespace) -> int:
     else:
         print(f"added {target} as a partial result, shown apart and not ranked ({coverage.describe()})")
     return 0
+
+
+def cmd_check_result(args: argparse.Namespace) -> int:
+    from evabench.leaderboard.filed import check_filed, print_check
+    from evabench.leaderboard.results import load_specs
+
+    if args.workers is not None and args.workers < 1:
+        raise UserError("--workers must be at least 1")
+    if not (args.result / "summary.json").is_file():
+        raise UserError(f"{args.result}: not a result folder (no summary.json)")
+    specs, warnings = load_specs(args.specs or [Path("benchmark_specs")])
+    for warning in warnings:
+        print(f"warning: {warning}", file=sys.stderr)
+    check = check_filed(args.result, specs, partial=args.partial, workers=args.workers)
+    print_check(check)
+    return 0 if check.ok else 1
 
 
 def cmd_check_policy(args: argparse.Namespace) -> int:

@@ -2,7 +2,6 @@
 result resealed with evabench's own functions after outcomes were flipped or actions edited is caught, each
 changed episode named."""
 
-import json
 import shutil
 import subprocess
 import sys
@@ -13,10 +12,9 @@ import pytest
 from evabench import records as rec
 from evabench.replay import recorded_actions, replay_records
 from evabench.run import run_benchmark
-from evabench.search.objective import objective
-from evabench.spec import load_spec
 from evabench.verify import verify_run
 from tests.conftest import REPO
+from tests.forgery import reseal
 from tests.test_run import GOOD, TINY
 
 pytestmark = pytest.mark.slow
@@ -73,41 +71,6 @@ def test_verify_replay_is_verified_and_says_what_it_compared(finished):
     assert out.stdout.rstrip().endswith(f"verified: {n} episodes replayed from their actions, every one identical")
 
 
-def reseal(run, edit):
-    """Edit records with `edit(records)` (returns the keys it changed), then make everything that evabench
-    checks follow again, with evabench's own functions: each record's objective, action hash and digest, the
-    summary's aggregates and search logs (re-planned from the edited records) and its digest over them."""
-    from evabench.run import Campaign, Selection
-    from evabench.submission import load_submission
-    from evabench.summary import summarize
-    from evabench.verify import _Replay
-
-    spec = load_spec(TINY)
-    records = [{k: v for k, v in r.items() if k not in ("schema", "digest")} for r in records_of(run)]
-    changed = edit(records)
-    clean = {(r["suite"], r["task"], r["init"]): r["actions"] for r in records if r["phase"] == "clean"}
-    for r in records:
-        actions = np.array(r["actions"], dtype=np.float64).reshape(-1, 7)
-        r["actions_sha256"] = rec.actions_sha256(actions)
-        if r["objective"] is not None:
-            suite = spec.suite(r["suite"])
-            reference = np.array(clean[(r["suite"], r["task"], r["init"])], dtype=np.float64).reshape(-1, 7)
-            r["objective"] = objective(
-                reference, actions, not r["success"], spec.protocol.failure_weight(suite.max_steps), suite.max_steps
-            ).as_dict()
-    sealed = [rec.seal(r) for r in records]
-    rec.write_sorted(run / "episodes.jsonl", sealed)
-    summary = json.loads((run / "summary.json").read_text())
-    manifest = json.loads((run / "run.json").read_text())
-    campaign = Campaign(spec, Selection.parse(manifest.get("only"), spec), done={r["key"]: r for r in sealed})
-    replayed = campaign.run(_Replay(), lambda r: None)
-    again = summarize(replayed, spec, load_submission(GOOD), campaign.logs, summary["provenance"])
-    again["frames"] = summary.get("frames", [])
-    (run / "summary.json").write_text(json.dumps(again, indent=1, sort_keys=True) + "\n")
-    assert verify_run(run, 0).ok, "the forgery must pass every integrity check"
-    return changed
-
-
 def test_flipped_outcomes_resealed_are_named_by_replay(copy):
     def flip(records):  # in phases no later search step depends on, so that the forger need not re-run any
         failed = [r for r in records if not r["success"] and r["phase"] in ("clean", "random", "best")]
@@ -116,7 +79,7 @@ def test_flipped_outcomes_resealed_are_named_by_replay(copy):
             r["success"] = True
         return {r["key"] for r in chosen}
 
-    changed = reseal(copy, flip)
+    changed = reseal(copy, flip, TINY, GOOD)
     report = verify_run(copy, 0, replay=True, workers=1)
     assert not report.ok
     named = {p.split(": ")[1] for p in report.problems}
@@ -132,7 +95,7 @@ def test_edited_actions_resealed_are_named_by_replay(copy):
             r["actions"][2][0] += 0.25  # one coordinate of one step
         return {r["key"] for r in chosen}
 
-    changed = reseal(copy, nudge)
+    changed = reseal(copy, nudge, TINY, GOOD)
     report = verify_run(copy, 0, replay=True, workers=1)
     assert not report.ok
     assert {p.split(": ")[1] for p in report.problems} == changed, report.problems
