@@ -13,6 +13,9 @@ its load, the GL renderer and the date, so a table can be read against its condi
   memory    resident memory of a worker's parts: imports, a scene's env and its GL context, the visuomotor
             policy, the shadow map's pass, 4 scenes (--memory-baseline COMMIT: the same from that commit)
   workers   a run of a small spec with 1 and 2 local workers, and on a local Ray cluster
+  digests   what a record's digests cost per step (the simulator state's, and the observation's with both
+            cameras) against a step + observe, and a replay step (physics, success check and state digest,
+            no rendering) against a recorded one, stock and fast profile
 """
 
 from __future__ import annotations
@@ -37,7 +40,7 @@ import evabench  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
 from evabench.render import PROFILES, STOCK_DRAWING, Camera, Drawing
 
 REPO = Path(__file__).resolve().parents[1]
-SECTIONS = ("step", "reset", "render", "profiles", "batch", "memory", "workers")
+SECTIONS = ("step", "reset", "render", "profiles", "batch", "memory", "workers", "digests")
 SUITE, TASK = "libero_object", 0
 SIZE = 128
 
@@ -462,6 +465,48 @@ def bench_workers(repeats: int) -> None:
         row("Ray (local cluster), 2 workers", ray_two, two_again, "of local, 2 workers")
     finally:
         shutil.rmtree(runs, ignore_errors=True)
+
+
+# -- digests -------------------------------------------------------------------------------------------
+
+
+def digest_rows(drawing: Drawing, name: str, repeats: int) -> None:
+    from evabench import records as rec
+    from evabench.scene import LiberoScene
+
+    scene = LiberoScene(SUITE, TASK, cameras=(Camera("agentview", SIZE, SIZE), Camera("wrist", SIZE, SIZE)),
+                        drawing=drawing)  # fmt: skip
+    bare = LiberoScene(SUITE, TASK, cameras=())
+    scene.reset(0)
+    bare.reset(0)
+    recorded_actions, replayed_actions = (iter(np.tile(actions(50), (4 * repeats + 8, 1))) for _ in range(2))
+    seen = [scene.observe()]
+
+    def recorded():
+        scene.step(next(recorded_actions))
+        seen[0] = scene.observe()
+        scene.success()
+
+    def replayed():
+        bare.step(next(replayed_actions))
+        bare.success()
+        bare.state_digest()
+
+    t_recorded, t_replayed = interleaved(recorded, replayed, repeats)
+    t_state, t_observation = interleaved(scene.state_digest, lambda: rec.observation_digest(seen[0]), repeats)
+    row(f"{name}: step + observe + success check", t_recorded)
+    row("  the state's digest", t_state, t_recorded, f"of the step ({t_state * 1e6:.0f} us)")
+    row("  the observation's digest (both cameras)", t_observation, t_recorded,
+        f"of the step ({t_observation * 1e6:.0f} us)")  # fmt: skip
+    row("  a replay step: physics, success, state digest", t_replayed, t_recorded, "of the recorded step")
+    scene.close()
+    bare.close()
+
+
+def bench_digests(repeats: int) -> None:
+    print("\ndigests: a record's per-step digests, and a replay step (no rendering) against a recorded step")
+    for drawing, name in ((STOCK_DRAWING, "stock profile"), (PROFILES["fast"].drawing, "fast profile")):
+        digest_rows(drawing, name, repeats)
 
 
 def main() -> None:
