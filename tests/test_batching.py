@@ -46,6 +46,20 @@ def test_a_stateful_policy_gives_the_same_episodes_batched_and_one_at_a_time(tmp
     assert len({r["actions_sha256"] for r in local.values()}) == len(local)
 
 
+@pytest.mark.slow
+def test_the_visuomotor_policy_gives_the_same_episodes_batched_and_one_at_a_time(tmp_path):
+    """Its act_batch runs each row on its own, so batching changes no digit (one pass over the batch did)."""
+    visuomotor = REPO / "submissions" / "visuomotor"
+    run_benchmark(SPEC, visuomotor, tmp_path / "local", frames=False)
+    run_benchmark(SPEC, visuomotor, tmp_path / "batched", executor="batched", frames=False)
+    local = {r["key"]: r for r in rec.read_records(tmp_path / "local" / "episodes.jsonl")}
+    batched = {r["key"]: r for r in rec.read_records(tmp_path / "batched" / "episodes.jsonl")}
+    assert set(local) == set(batched)
+    assert [k for k in local if local[k]["actions_sha256"] != batched[k]["actions_sha256"]] == []
+    assert [k for k in local if local[k]["observations"] != batched[k]["observations"]] == []
+    assert len({r["actions_sha256"] for r in local.values()}) > len(local) // 2  # episodes that differ
+
+
 def test_the_batched_executor_refuses_an_act_batch_without_tasks(submission_for, tmp_path):
     old = submission_for("tests.plugins.stateful:OldStatefulPolicy")
     config = WorkerConfig(spec_path=SPEC, submission_path=old)

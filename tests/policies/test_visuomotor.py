@@ -129,7 +129,7 @@ def test_policy_acts_from_pixels_and_the_instruction(trained):
         policy.reset(first)
         policy.reset(second)
         batch = policy.act_batch([observation, observation], [first, second])
-        np.testing.assert_allclose(batch[0], action, atol=1e-6)
+        np.testing.assert_array_equal(batch[0], action)  # act's own numbers, bit for bit
         assert not np.allclose(batch[1], action)
         # what it sees matters: a blacked-out camera changes the action
         dark = dataclasses.replace(observation, images={k: np.zeros_like(v) for k, v in observation.images.items()})

@@ -80,19 +80,26 @@ class VisuomotorPolicy:
         return self.act_batch([observation], [self.current])[0]
 
     def act_batch(self, observations: Sequence[Observation], tasks: Sequence[TaskContext]) -> list[np.ndarray]:
-        """One forward pass for several episodes, each with its own instruction."""
+        """Several episodes' actions, each with its own instruction, each from a forward pass of its own.
+
+        One pass over the whole batch computed other numbers than the same rows one at a time (torch picks
+        its kernels by batch size: the first action differed by about 5e-7), so the batched executor gave
+        this policy other episodes than every other executor and verify. Row by row, the actions are `act`'s
+        bit for bit; what that costs is the batch's saving, about 2 ms of an episode step that spends 60 to
+        160 ms drawing (`python -m bench --only batch`: 10 calls 50 ms, one batch of 10 27 ms, 2026-12-20).
+        """
+        if any(t.slot not in self.language for t in tasks):
+            raise RuntimeError("act() before reset()")
+        return [self._forward(observation, task) for observation, task in zip(observations, tasks, strict=True)]
+
+    def _forward(self, observation: Observation, task: TaskContext) -> np.ndarray:
         import torch
 
         from evabench.policies.visuomotor.model import pixels, to_action
 
-        if any(t.slot not in self.language for t in tasks):
-            raise RuntimeError("act() before reset()")
-        language = torch.cat([self.language[t.slot] for t in tasks])
         images = {
-            name: pixels(downsample(np.stack([o.images[name] for o in observations]), self.factor))
-            for name in self.net.config.cameras
+            name: pixels(downsample(observation.images[name][None], self.factor)) for name in self.net.config.cameras
         }
-        proprio = torch.from_numpy(np.stack([proprio_vector(o.proprio) for o in observations]))
+        proprio = torch.from_numpy(proprio_vector(observation.proprio)[None])
         with torch.no_grad():
-            actions = to_action(self.net(images, proprio, language))
-        return [a.numpy().astype(np.float64) for a in actions]
+            return to_action(self.net(images, proprio, self.language[task.slot]))[0].numpy().astype(np.float64)
