@@ -245,7 +245,20 @@ def _resumed(path: Path, failures: dict[str, dict[str, Any]], oracle: dict[str, 
     return done
 
 
-def label_run(
+def label_run(run: Path, oracle_path: Path = DEFAULT_ORACLE, **options: Any) -> dict[str, Any]:
+    """Label every failed Best episode of the finished run in `run`; returns its summary, with the new
+    `feasibility` section (also written into its summary.json). Labels already in its feasibility.jsonl
+    are kept, not run again; with `retry_errored`, those whose oracle re-run errored are run again.
+    The run folder is locked meanwhile, as a run locks it (files.lock_folder)."""
+    from evabench.files import lock_folder
+
+    if not run.is_dir():  # load_run says what is missing
+        return _label_run(run, oracle_path, **options)
+    with lock_folder(run):
+        return _label_run(run, oracle_path, **options)
+
+
+def _label_run(
     run: Path,
     oracle_path: Path = DEFAULT_ORACLE,
     *,
@@ -255,9 +268,6 @@ def label_run(
     argv: list[str] | None = None,
     retry_errored: bool = False,
 ) -> dict[str, Any]:
-    """Label every failed Best episode of the finished run in `run`; returns its summary, with the new
-    `feasibility` section (also written into its summary.json). Labels already in its feasibility.jsonl
-    are kept, not run again; with `retry_errored`, those whose oracle re-run errored are run again."""
     from evabench.spec import load_spec
     from evabench.submission import load_submission
     from evabench.summary import code_version, records_digest

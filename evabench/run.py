@@ -15,6 +15,7 @@ Every random draw comes from the spec's seed and the episode's identity.
 
 from __future__ import annotations
 
+import contextlib
 import sys
 import time
 from collections.abc import Generator
@@ -559,7 +560,36 @@ def _film(out: Path, records: list[dict[str, Any]], summary: dict[str, Any], poo
     return index
 
 
-def run_benchmark(
+def run_benchmark(spec_path: Path, submission_path: Path, out: Path, *, resume: bool = False, **options) -> dict:
+    """Run a spec's protocol for a submission into `out`; returns the summary (also written there).
+
+    With `resume`, continue the run already in `out`: recorded episodes are kept, not run again. The folder is
+    locked for the run's life (files.lock_folder): a second run into it is refused. A fresh folder that this
+    call made and that got no run (a bad spec, a policy that does not load) is removed again.
+    """
+    from evabench.files import LOCK_FILE, lock_folder
+    from evabench.resume import MANIFEST
+
+    made = not resume and not out.exists()
+    if made:
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise UserError(f"cannot write the run folder {out}: {exc.strerror or exc}") from None
+    if not out.is_dir():  # --resume of nothing: the manifest check says so
+        return _run_benchmark(spec_path, submission_path, out, resume=resume, **options)
+    lock = lock_folder(out)
+    try:
+        return _run_benchmark(spec_path, submission_path, out, resume=resume, **options)
+    finally:
+        if made and not (out / MANIFEST).exists():
+            (out / LOCK_FILE).unlink(missing_ok=True)
+            with contextlib.suppress(OSError):
+                out.rmdir()
+        lock.release()
+
+
+def _run_benchmark(
     spec_path: Path,
     submission_path: Path,
     out: Path,
@@ -573,10 +603,6 @@ def run_benchmark(
     resume: bool = False,
     frames: bool = True,
 ) -> dict[str, Any]:
-    """Run a spec's protocol for a submission into `out`; returns the summary (also written there).
-
-    With `resume`, continue the run already in `out`: recorded episodes are kept, not run again.
-    """
     import datetime as dt
     import json
 
@@ -609,7 +635,6 @@ def run_benchmark(
     pool = make_executor(executor, config, workers, address)
     if not resume:
         try:
-            out.mkdir(parents=True, exist_ok=True)
             resuming.write_manifest(out, manifest)
         except OSError as exc:
             pool.close()
