@@ -28,6 +28,7 @@ from typing import Any
 from evabench import __version__
 from evabench import records as rec
 from evabench.errors import UserError
+from evabench.files import write_atomic
 
 LABELS_FILE = "feasibility.jsonl"
 LABEL_SCHEMA = "evabench.feasibility/1"
@@ -337,9 +338,7 @@ def _label_run(
         "finished": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
     }
     summary["feasibility"] = section(records, labels, oracle, provenance)
-    tmp = run / "summary.json.tmp"
-    tmp.write_text(json.dumps(summary, indent=1, sort_keys=True) + "\n")
-    os.replace(tmp, run / "summary.json")
+    write_atomic(run / "summary.json", json.dumps(summary, indent=1, sort_keys=True) + "\n")
     return summary
 
 

@@ -22,6 +22,7 @@ from PIL import Image
 
 from evabench import records as rec
 from evabench.episode import run_episode
+from evabench.files import write_atomic
 from evabench.policy import task_context
 from evabench.render import Camera, SceneRenderer
 from evabench.work import job_from, last_line
@@ -129,7 +130,7 @@ def film_worst(
         job, result = executor.next_completed()
         entry, role = wanted[job.key]
         if result.error is None:
-            (folder / job.name).write_bytes(result.png)
+            write_atomic(folder / job.name, result.png)
             entry[role] = {"key": job.record["key"], "file": f"frames/{job.name}", "reproduced": result.reproduced}
         else:
             failures.append(f"no frames of {job.record['key']}: {result.error}")

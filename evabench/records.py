@@ -80,14 +80,12 @@ def read_records(path: Path) -> Iterator[dict[str, Any]]:
 
 
 def write_sorted(path: Path, records: Iterable[dict[str, Any]]) -> None:
-    """Rewrite a record file in canonical order, atomically."""
-    tmp = path.with_suffix(".jsonl.tmp")
-    with tmp.open("w", encoding="utf-8") as f:
+    """Rewrite a record file in canonical order, atomically (files.atomic_file)."""
+    from evabench.files import atomic_file
+
+    with atomic_file(path) as f:
         for record in sorted(records, key=lambda r: r["key"]):
             f.write(canonical_json(record) + "\n")
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
 
 
 def wilson(failures: int, n: int, z: float = 1.959964) -> tuple[float, float]:

@@ -15,13 +15,13 @@ recorded generations restores each search exactly where it stopped.
 from __future__ import annotations
 
 import json
-import os
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from evabench import records as rec
 from evabench.errors import UserError
+from evabench.files import write_atomic
 
 MANIFEST = "run.json"
 SESSIONS = "sessions.jsonl"
@@ -50,9 +50,7 @@ def submission_fingerprint(submission) -> dict[str, Any]:
 
 
 def write_manifest(out: Path, data: dict[str, Any]) -> None:
-    tmp = out / (MANIFEST + ".tmp")
-    tmp.write_text(json.dumps(data, indent=1, sort_keys=True) + "\n")
-    os.replace(tmp, out / MANIFEST)
+    write_atomic(out / MANIFEST, json.dumps(data, indent=1, sort_keys=True) + "\n")
 
 
 def begin_session(out: Path, episodes_before: int, started, git: dict[str, Any]) -> list[dict[str, Any]]:
@@ -79,10 +77,7 @@ def begin_session(out: Path, episodes_before: int, started, git: dict[str, Any])
         "machine": machine(),
         "gl": gl_strings(),
     })  # fmt: skip
-    text = "".join(json.dumps(s, sort_keys=True) + "\n" for s in sessions)
-    tmp = out / (SESSIONS + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    write_atomic(path, "".join(json.dumps(s, sort_keys=True) + "\n" for s in sessions))
     return sessions
 
 

@@ -608,6 +608,7 @@ def _run_benchmark(
 
     from evabench import resume as resuming
     from evabench.executors import make_executor
+    from evabench.files import write_atomic
     from evabench.spec import load_spec
     from evabench.submission import load_submission
     from evabench.summary import code_version, provenance, summarize
@@ -695,5 +696,5 @@ def _run_benchmark(
         raise UserError(f"interrupted; {out} keeps every finished episode: continue with --resume") from None
     finally:
         pool.close()
-    (out / "summary.json").write_text(json.dumps(summary, indent=1, sort_keys=True) + "\n")
+    write_atomic(out / "summary.json", json.dumps(summary, indent=1, sort_keys=True) + "\n")
     return summary

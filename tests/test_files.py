@@ -1,7 +1,8 @@
-"""One writer per run folder: a second process into a folder in use is refused, naming the holder."""
+"""Nothing lost by files: one writer per run folder, and each file (or filed result) whole or not at all."""
 
 import os
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -70,3 +71,87 @@ def test_of_two_fresh_runs_started_together_into_one_folder_one_records(tmp_path
     assert re.search(IN_USE, refusal) or "already holds a run" in refusal, refusal
     keys = [r["key"] for r in rec.read_records(out / "episodes.jsonl")]
     assert len(keys) == len(set(keys)) == 20
+
+
+# --- whole files or none -------------------------------------------------------------------------------
+
+
+def test_a_write_that_fails_leaves_the_old_file_and_no_temporary_one(tmp_path):
+    from evabench.files import atomic_file, write_atomic
+
+    path = tmp_path / "summary.json"
+    write_atomic(path, "old\n")
+    with pytest.raises(RuntimeError), atomic_file(path) as f:
+        f.write("half of the new")
+        raise RuntimeError("killed here")
+    assert path.read_text() == "old\n" and sorted(p.name for p in tmp_path.iterdir()) == ["summary.json"]
+    with pytest.raises(OSError) as failed:
+        write_atomic(tmp_path / "missing" / "x.json", "new")
+    assert failed.value.filename == str(tmp_path / "missing" / "x.json")  # the file it was for, not its temporary
+
+
+def tree(folder):
+    return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+@pytest.fixture(scope="module")
+def two_runs(tmp_path_factory):
+    """Two finished runs of the tiny spec: the patch searches with their frames, the rotation ones without."""
+    base = tmp_path_factory.mktemp("filed")
+    run_benchmark(TINY, GOOD, base / "patch", only="variation=patch")
+    run_benchmark(TINY, GOOD, base / "rotation", only="variation=rotation", frames=False)
+    return base / "patch", base / "rotation"
+
+
+def add_result(run, results, *wrapper):
+    return subprocess.run(
+        [*wrapper, sys.executable, "-m", "evabench.cli", "add-result", str(run), "--submission", str(GOOD),
+         "--results", str(results), "--sample", "0", "--partial"],
+        cwd=REPO, capture_output=True, text=True,
+    )  # fmt: skip
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(shutil.which("strace") is None, reason="needs strace (Debian's strace package; scripts/setup.sh)")
+@pytest.mark.parametrize("call", ["fsync", "rename", "renameat2"])
+def test_add_result_killed_at_any_file_it_writes_leaves_the_old_result_or_the_new(two_runs, tmp_path, call):
+    """strace kills add-result at its n-th `call` (an fsync: each file it writes, once whole and before it is
+    renamed into place; a rename: each file put in place, and the swap of the folders), for n = 1, 2, ... until
+    it runs to the end: after each kill the leaderboard holds the old accepted result, whole, or the new one."""
+    from evabench.leaderboard.results import load_results, load_specs
+
+    old_run, new_run = two_runs
+    board = tmp_path / "board"
+    assert add_result(old_run, board).returncode == 0
+    [target] = [p for p in (board / "tiny").iterdir()]
+    old = tree(target)
+    specs = load_specs([TINY.parent])[0]
+    killed = 0
+    for n in range(1, 100):
+        trial = tmp_path / f"board-{n}"
+        shutil.copytree(board, trial)
+        inject = ["strace", "-f", "-qq", "-o", "/dev/null", "-e", f"trace={call}",
+                  "-e", f"inject={call}:signal=KILL:when={n}"]  # fmt: skip
+        done = add_result(new_run, trial, *inject)
+        now = tree(trial / "tiny" / target.name)
+        accepted, rejected = load_results(trial, specs)
+        assert not rejected and [r.name for r in accepted] == [target.name], (n, rejected)
+        if done.returncode != 0:
+            assert done.returncode in (-signal.SIGKILL, 128 + signal.SIGKILL), (n, done.stderr)  # strace dies as it
+            assert now == old or now == tree(new_run_filed(new_run, tmp_path)), n
+            killed += 1
+            continue
+        assert now != old and now == tree(new_run_filed(new_run, tmp_path))
+        break
+    else:
+        pytest.fail("add-result never ran to its end")
+    assert killed >= (6 if call == "fsync" else 1)  # summary, episodes, run.json, two frames... and the swap
+
+
+def new_run_filed(run, tmp_path):
+    """The new result as add-result files it when nothing stops it."""
+    board = tmp_path / "undisturbed"
+    if not board.exists():
+        assert add_result(run, board).returncode == 0
+    [target] = list((board / "tiny").iterdir())
+    return target

@@ -208,11 +208,15 @@ def result_folders(results: Path) -> list[Path]:
     if not results.is_dir():
         raise UserError(f"--results {results}: not a folder")
     folders = []
-    for top in sorted(p for p in results.iterdir() if p.is_dir() and p.name != REPORTED_FOLDER):
+
+    def listed(folder: Path) -> list[Path]:  # hidden ones are add-result's, being built or left by a kill
+        return sorted(p for p in folder.iterdir() if p.is_dir() and not p.name.startswith("."))
+
+    for top in (p for p in listed(results) if p.name != REPORTED_FOLDER):
         if is_flat_result(top):
             folders.append(top)
         else:
-            folders += sorted(p for p in top.iterdir() if p.is_dir())
+            folders += listed(top)
     return folders
 
 
@@ -387,7 +391,7 @@ def add_result(run: Path, submission: Path, results: Path, *, partial: bool = Fa
     """Copy a finished run (with its frames and feasibility labels) and its submission.yaml into
     `results/<spec name>/<name>/`.
 
-    A result already there is replaced. A run of no episodes is refused, and so is
+    A result already there is replaced, in one step (see `_file`). A run of no episodes is refused, and so is
     a partial run (one restricted with `--only` to less than the spec's plan)
     unless `partial` is set (`evabench add-result --partial`).
 
@@ -405,16 +409,37 @@ def add_result(run: Path, submission: Path, results: Path, *, partial: bool = Fa
     if spec_name is None or not re.fullmatch(pattern, spec_name):
         raise UserError(f"{run}/summary.json: names no valid spec name, so the result has no folder to go in")
     target = results / spec_name / raw["name"]
-    target.mkdir(parents=True, exist_ok=True)
-    for name in RUN_FILES:
-        shutil.copyfile(run / name, target / name)
-    for name in OPTIONAL_RUN_FILES:  # a replaced result keeps none of its old labels
-        if (run / name).is_file():
-            shutil.copyfile(run / name, target / name)
-        else:
-            (target / name).unlink(missing_ok=True)
-    shutil.rmtree(target / FRAMES_FOLDER, ignore_errors=True)  # a replaced result keeps none of its old frames
-    if (run / FRAMES_FOLDER).is_dir():
-        shutil.copytree(run / FRAMES_FOLDER, target / FRAMES_FOLDER)
-    shutil.copyfile(submission_file, target / FILE_NAME)
+    try:
+        _file(run, submission_file, target)
+    except OSError as exc:
+        raise UserError(
+            f"cannot write {exc.filename or target}: {exc.strerror or exc}; {target} is as it was: "
+            "run add-result again once there is room"
+        ) from None
     return target
+
+
+def _file(run: Path, submission_file: Path, target: Path) -> None:
+    """The result folder built whole beside `target` (a hidden name, which listings skip), then swapped in
+    (files.replace_folder): a kill at any moment leaves the old result or the new one, never a mix."""
+    from evabench.files import copy_atomic, recover_folder, replace_folder, sync_folder
+
+    target.parent.mkdir(parents=True, exist_ok=True)
+    recover_folder(target)  # an earlier add-result killed between the renames of a file system that cannot swap
+    staging = target.with_name(f".{target.name}.new")
+    shutil.rmtree(staging, ignore_errors=True)  # what an earlier add-result killed part-way left
+    try:
+        staging.mkdir()
+        names = [*RUN_FILES, *(name for name in OPTIONAL_RUN_FILES if (run / name).is_file())]
+        for name in names:
+            copy_atomic(run / name, staging / name)
+        if (run / FRAMES_FOLDER).is_dir():
+            (staging / FRAMES_FOLDER).mkdir()
+            for frame in sorted(p for p in (run / FRAMES_FOLDER).iterdir() if p.is_file() and p.suffix == ".png"):
+                copy_atomic(frame, staging / FRAMES_FOLDER / frame.name)
+        copy_atomic(submission_file, staging / FILE_NAME)
+        sync_folder(staging)
+        replace_folder(staging, target)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
