@@ -25,7 +25,7 @@ import os
 from pathlib import Path
 from typing import Any
 
-from evabench import __version__
+from evabench import __version__, signals
 from evabench import records as rec
 from evabench.errors import UserError
 from evabench.files import write_atomic
@@ -255,7 +255,7 @@ def label_run(run: Path, oracle_path: Path = DEFAULT_ORACLE, **options: Any) -> 
 
     if not run.is_dir():  # load_run says what is missing
         return _label_run(run, oracle_path, **options)
-    with lock_folder(run):
+    with signals.terminate_as_interrupt(), lock_folder(run):
         return _label_run(run, oracle_path, **options)
 
 
@@ -324,8 +324,9 @@ def _label_run(
             writer.close()
             if shown:
                 shown.status.end()
-    except KeyboardInterrupt:
-        raise UserError(f"interrupted; {path} keeps every finished label: run the command again to continue") from None
+    except KeyboardInterrupt as exc:  # Ctrl-C or SIGTERM
+        message = f"interrupted; {path} keeps every finished label: run the command again to continue"
+        raise signals.interrupted(exc, message) from None
     rec.write_sorted(path, labels)
     provenance = {
         "evabench": __version__,
@@ -409,14 +410,19 @@ def _rerun(jobs, failures, config, workers: int, oracle: dict[str, str], write) 
     if not jobs:
         return
     pool = make_executor("local", config, min(workers, len(jobs)))
+    interrupted = False
     try:
         for job in jobs:
             pool.submit(job)
         for _ in jobs:
             job, outcome = pool.next_completed()
             write(label(failures[job.key], oracle, outcome))
+    except KeyboardInterrupt:
+        interrupted = True
+        raise
     finally:
-        pool.close()
+        with signals.deferred():
+            pool.close(interrupted)
 
 
 class _Progress:

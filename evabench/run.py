@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from evabench import records as rec
+from evabench import signals
 from evabench import suites as libero_suites
 from evabench.errors import UserError
 from evabench.search import PlateauStopper, make_optimizer, objective
@@ -565,8 +566,18 @@ def run_benchmark(spec_path: Path, submission_path: Path, out: Path, *, resume: 
 
     With `resume`, continue the run already in `out`: recorded episodes are kept, not run again. The folder is
     locked for the run's life (files.lock_folder): a second run into it is refused. A fresh folder that this
-    call made and that got no run (a bad spec, a policy that does not load) is removed again.
+    call made and that got no run (a bad spec, a policy that does not load) is removed again. SIGTERM stops
+    it as Ctrl-C does (evabench.signals): the workers stopped, one line, the folder resumable.
     """
+    with signals.terminate_as_interrupt():
+        try:
+            return _in_folder(spec_path, submission_path, out, resume=resume, **options)
+        except KeyboardInterrupt as exc:  # Ctrl-C or SIGTERM: the workers are stopped by now
+            message = f"interrupted; {out} keeps every finished episode: continue with --resume"
+            raise signals.interrupted(exc, message) from None
+
+
+def _in_folder(spec_path: Path, submission_path: Path, out: Path, *, resume: bool, **options) -> dict:
     from evabench.files import LOCK_FILE, lock_folder
     from evabench.resume import MANIFEST
 
@@ -657,6 +668,7 @@ def _run_benchmark(
         print(f"{spec.name} v{spec.version} ({spec.hash[:12]}) x {submission.name}: up to {total} episodes")
     writer = rec.RecordWriter(episodes_path)
     display = Progress(total, already=len(done)) if progress else None
+    interrupted = False
 
     def write(record: dict[str, Any]) -> None:
         try:
@@ -693,8 +705,10 @@ def _run_benchmark(
             if note:
                 print(f"note: {note}")
     except KeyboardInterrupt:
-        raise UserError(f"interrupted; {out} keeps every finished episode: continue with --resume") from None
+        interrupted = True
+        raise
     finally:
-        pool.close()
+        with signals.deferred():  # a second Ctrl-C waits until the workers are stopped
+            pool.close(interrupted)
     write_atomic(out / "summary.json", json.dumps(summary, indent=1, sort_keys=True) + "\n")
     return summary

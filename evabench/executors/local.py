@@ -8,6 +8,7 @@ more; a job that kills its worker twice is recorded as an error.
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
 from collections import deque
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -15,6 +16,7 @@ from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
 from evabench.executors.routing import Seat, TaskQueue, hand_out
+from evabench.signals import sigint_ignored_by_children
 from evabench.work import POLICY_CLOSE_TIMEOUT, EpisodeJob, Job, Worker, WorkerConfig, WorkerState, share_the_cpus
 
 MAX_ATTEMPTS = 2
@@ -39,7 +41,7 @@ class InlineExecutor:
         """Scenes each worker has built."""
         return [self.worker.builds]
 
-    def close(self) -> None:
+    def close(self, interrupted: bool = False) -> None:
         self.worker.close()
 
 
@@ -113,6 +115,21 @@ def _close_worker() -> None:
 
 CLOSE_TIMEOUT = POLICY_CLOSE_TIMEOUT + 30.0
 """Seconds a worker process may take to close its scenes and policy before it is shut down regardless."""
+INTERRUPTED_CLOSE_TIMEOUT = 5.0
+"""The same when the run was interrupted: a signal's stop takes seconds, not minutes."""
+
+
+class _WorkerProcess(multiprocessing.context.SpawnProcess):
+    """A spawned worker that ignores SIGINT for life: Ctrl-C, which reaches the whole process group, is the
+    main process's to answer (see evabench.signals)."""
+
+    def start(self) -> None:
+        with sigint_ignored_by_children():
+            super().start()
+
+
+class _WorkerContext(multiprocessing.context.SpawnContext):
+    Process = _WorkerProcess
 
 
 class _Lane(Seat):
@@ -122,7 +139,7 @@ class _Lane(Seat):
         super().__init__(builds_before)
         self.pool = ProcessPoolExecutor(
             max_workers=1,
-            mp_context=multiprocessing.get_context("spawn"),
+            mp_context=_WorkerContext(),
             initializer=_init_worker,
             initargs=(config, workers),
         )
@@ -176,8 +193,25 @@ class ProcessExecutor:
         """Scenes each worker has built (with those of the processes it replaced)."""
         return [lane.builds for lane in self.lanes]
 
-    def close(self) -> None:
-        closing = [lane.pool.submit(_close_worker) for lane in self.lanes if lane.future is None]
-        wait(closing, timeout=CLOSE_TIMEOUT)  # a worker that fails to close is reported by it, then shut down
+    def close(self, interrupted: bool = False) -> None:
+        """Each idle worker closes its scenes and policy, then all stop. `interrupted`: a signal stops the run,
+        so the busy ones are stopped at once (their episodes are not recorded: a resume runs them) and the idle
+        ones get seconds to close."""
+        closing = []
         for lane in self.lanes:
+            if lane.future is None:
+                with contextlib.suppress(RuntimeError):  # its process died (BrokenProcessPool): nothing to close
+                    closing.append(lane.pool.submit(_close_worker))
+        # a worker that fails to close is reported by it, then shut down
+        wait(closing, timeout=INTERRUPTED_CLOSE_TIMEOUT if interrupted else CLOSE_TIMEOUT)
+        for lane in self.lanes:
+            if interrupted:
+                for process in list((getattr(lane.pool, "_processes", None) or {}).values()):
+                    _kill(process)
             lane.pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _kill(process) -> None:
+    """Stop a worker process now (it may have ended already)."""
+    with contextlib.suppress(OSError, ValueError, AttributeError):
+        process.kill()

@@ -13,7 +13,7 @@ from collections import deque
 from typing import Any
 
 from evabench.errors import UserError
-from evabench.executors.local import CLOSE_TIMEOUT, MAX_ATTEMPTS
+from evabench.executors.local import CLOSE_TIMEOUT, INTERRUPTED_CLOSE_TIMEOUT, MAX_ATTEMPTS
 from evabench.executors.routing import Seat, TaskQueue, hand_out
 from evabench.work import Job, Worker, WorkerConfig, WorkerState, share_the_cpus
 
@@ -91,10 +91,12 @@ class RayExecutor:
         """Scenes each actor has built (with those of the actors it replaced)."""
         return [slot.builds for slot in self.slots]
 
-    def close(self) -> None:
+    def close(self, interrupted: bool = False) -> None:
+        """As ProcessExecutor.close: `interrupted` gives the idle actors seconds to close, and kills the rest."""
         closing = [slot.actor.close.remote() for slot in self.slots if slot.job is None]
         if closing:
-            self.ray.wait(closing, num_returns=len(closing), timeout=CLOSE_TIMEOUT)
+            timeout = INTERRUPTED_CLOSE_TIMEOUT if interrupted else CLOSE_TIMEOUT
+            self.ray.wait(closing, num_returns=len(closing), timeout=timeout)
         for slot in self.slots:
             self.ray.kill(slot.actor)
         if self.owns_cluster:

@@ -1,0 +1,65 @@
+"""SIGTERM and SIGINT, to the run's main process or to its whole process group, stop it in one line, no
+traceback from any process, no worker left, and the folder resumes to the uninterrupted run's episodes."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from evabench import records as rec
+from evabench.run import run_benchmark
+from tests.conftest import REPO
+from tests.test_resume import alive, children_of, lines
+from tests.test_run import GOOD, TINY, comparable
+
+ONLY = ["--only", "variation=patch", "--no-frames"]
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    out = tmp_path_factory.mktemp("uninterrupted")
+    run_benchmark(TINY, GOOD, out, only="variation=patch", frames=False)
+    return out
+
+
+def command(out, *extra):
+    return [sys.executable, "-m", "evabench.cli", "run", str(TINY), "--submission", str(GOOD), "--out", str(out),
+            "--quiet", *ONLY, *extra]  # fmt: skip
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("target", ["main", "group"])
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_a_signal_stops_the_run_in_one_line_and_it_resumes(uninterrupted, tmp_path, signum, target):
+    out = tmp_path / "signalled"
+    # its own process group, as a terminal's foreground job is; SIGINT not ignored, whatever this shell's is
+    proc = subprocess.Popen(
+        ["env", "--default-signal=INT", *command(out, "--workers", "2")],
+        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+    )  # fmt: skip
+    deadline = time.time() + 120
+    while lines(out / "episodes.jsonl") < 3 and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.05)
+    workers = children_of(proc.pid)
+    assert proc.poll() is None and len(workers) >= 2
+    if target == "group":
+        os.killpg(proc.pid, signum)
+    else:
+        os.kill(proc.pid, signum)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 128 + signum
+    assert err == f"error: interrupted; {out} keeps every finished episode: continue with --resume\n"
+    deadline = time.time() + 20
+    while any(alive(w) for w in workers) and time.time() < deadline:
+        time.sleep(0.1)
+    assert not any(alive(w) for w in workers)
+
+    before = lines(out / "episodes.jsonl")
+    resumed = subprocess.run(command(out, "--resume"), cwd=REPO, capture_output=True, text=True)
+    assert resumed.returncode == 0, resumed.stderr
+    keys = [r["key"] for r in rec.read_records(out / "episodes.jsonl")]
+    assert before < len(keys) == len(set(keys)) == 20
+    assert comparable(out / "episodes.jsonl") == comparable(uninterrupted / "episodes.jsonl")
