@@ -256,7 +256,15 @@ def label_run(run: Path, oracle_path: Path = DEFAULT_ORACLE, **options: Any) -> 
     if not run.is_dir():  # load_run says what is missing
         return _label_run(run, oracle_path, **options)
     with signals.terminate_as_interrupt(), lock_folder(run):
-        return _label_run(run, oracle_path, **options)
+        try:
+            return _label_run(run, oracle_path, **options)
+        except OSError as exc:  # a full disk: each file is whole or untouched (files.atomic_file)
+            if exc.filename is None:
+                raise
+            raise UserError(
+                f"cannot write {exc.filename}: {exc.strerror or exc}; the labels so far are kept: run the command "
+                "again once there is room"
+            ) from None
 
 
 def _label_run(

@@ -651,7 +651,11 @@ def _run_benchmark(
         except OSError as exc:
             pool.close()
             raise UserError(f"cannot write the run folder {out}: {exc.strerror or exc}") from None
-    sessions = resuming.begin_session(out, len(done), started, code)
+    try:
+        sessions = resuming.begin_session(out, len(done), started, code)
+    except OSError as exc:
+        pool.close()
+        raise _cannot_write(exc) from None
     if resume:
         here = sessions[-1]["machine"]["cpu"]
         elsewhere = resuming.other_cpus(sessions[:-1], here)
@@ -674,10 +678,7 @@ def _run_benchmark(
         try:
             writer.write(record)
         except OSError as exc:
-            raise UserError(
-                f"cannot write {episodes_path}: {exc.strerror or exc}; the episodes recorded so far are intact, "
-                "continue with --resume once there is room"
-            ) from None
+            raise _cannot_write(exc, episodes_path) from None
 
     try:
         try:
@@ -707,8 +708,24 @@ def _run_benchmark(
     except KeyboardInterrupt:
         interrupted = True
         raise
+    except OSError as exc:  # a full disk while rewriting, filming or labelling: named, nothing half-written
+        if exc.filename is None:
+            raise
+        raise _cannot_write(exc) from None
     finally:
         with signals.deferred():  # a second Ctrl-C waits until the workers are stopped
             pool.close(interrupted)
-    write_atomic(out / "summary.json", json.dumps(summary, indent=1, sort_keys=True) + "\n")
+    try:
+        write_atomic(out / "summary.json", json.dumps(summary, indent=1, sort_keys=True) + "\n")
+    except OSError as exc:
+        raise _cannot_write(exc) from None
     return summary
+
+
+def _cannot_write(exc: OSError, path: Path | None = None) -> UserError:
+    """The one line for a run that could not write a file (a full disk): which, why, and how to go on. Every file
+    is written whole or not at all (files.atomic_file), so the folder resumes."""
+    return UserError(
+        f"cannot write {path or exc.filename}: {exc.strerror or exc}; the episodes recorded so far are intact, "
+        "continue with --resume once there is room"
+    )
