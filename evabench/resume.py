@@ -15,6 +15,7 @@ recorded generations restores each search exactly where it stopped.
 from __future__ import annotations
 
 import json
+import os
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -53,8 +54,12 @@ def write_manifest(out: Path, data: dict[str, Any]) -> None:
     write_atomic(out / MANIFEST, json.dumps(data, indent=1, sort_keys=True) + "\n")
 
 
-def begin_session(out: Path, episodes_before: int, started, git: dict[str, Any]) -> list[dict[str, Any]]:
+def begin_session(
+    out: Path, episodes_before: int, started, git: dict[str, Any], repairs: list[str] = ()
+) -> list[dict[str, Any]]:
     """Record that this invocation records into the run `out`; returns every session, the earliest first.
+
+    `repairs`: what this invocation mended in the folder before it began (a torn line dropped), recorded with it.
 
     A run folder made before sessions were recorded, resumed now, gets a first line saying its earlier
     episodes came from a session nobody recorded.
@@ -76,7 +81,7 @@ def begin_session(out: Path, episodes_before: int, started, git: dict[str, Any])
         "git": git,
         "machine": machine(),
         "gl": gl_strings(),
-    })  # fmt: skip
+    } | ({"repairs": list(repairs)} if repairs else {}))  # fmt: skip
     write_atomic(path, "".join(json.dumps(s, sort_keys=True) + "\n" for s in sessions))
     return sessions
 
@@ -117,23 +122,19 @@ def _diff(a: Any, b: Any, path: str = "") -> list[str]:
 def read_for_resume(
     path: Path, check: Callable[[dict[str, Any], str], None] = rec.check_record, what: str = "episode"
 ) -> tuple[dict[str, dict[str, Any]], int]:
-    """Records on disk by key, after dropping a torn last line; returns (records, lines dropped).
+    """Records on disk by key, after dropping a torn last line; returns (records, bytes of the line dropped).
 
     Each line must pass `check` (schema and digest; episode records by default, or another sealed
-    file's lines, such as feasibility labels), and no `what` may be recorded twice.
+    file's lines, such as feasibility labels), and no `what` may be recorded twice. The torn line is cut
+    off only once every other line passed: a refusal leaves the file exactly as it was.
     """
     if not path.exists():
         return {}, 0
     data = path.read_bytes()
     lines = data.split(b"\n")
-    dropped = 0
-    if lines and lines[-1] != b"":
-        # the last line has no newline: the run died while writing it
-        dropped = 1
-        good = data[: len(data) - len(lines[-1])]
-        with path.open("r+b") as f:
-            f.truncate(len(good))
-        lines = good.split(b"\n")
+    torn = len(lines[-1])  # the last line has no newline: the run died while writing it
+    if torn:
+        lines[-1] = b""
     records: dict[str, dict[str, Any]] = {}
     for number, line in enumerate(lines[:-1], start=1):
         where = f"{path}:{number}"
@@ -148,4 +149,9 @@ def read_for_resume(
         if record["key"] in records:
             raise UserError(f"{where}: {what} {record['key']} is recorded twice")
         records[record["key"]] = record
-    return records, dropped
+    if torn:
+        with path.open("r+b") as f:
+            f.truncate(len(data) - torn)
+            f.flush()
+            os.fsync(f.fileno())
+    return records, torn

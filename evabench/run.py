@@ -634,12 +634,15 @@ def _run_benchmark(
     episodes_path = out / "episodes.jsonl"
     manifest = resuming.manifest(spec, submission, only)
     done: dict[str, dict[str, Any]] = {}
+    repairs: list[str] = []
     if resume:
         resuming.check_unchanged(out, manifest)
-        done, dropped = resuming.read_for_resume(episodes_path)
+        done, torn = resuming.read_for_resume(episodes_path)
+        if torn:  # said whatever --quiet asks, and recorded in the session
+            repairs.append(f"dropped the torn last line of episodes.jsonl ({torn} bytes): its episode runs again")
+            print(f"note: {out}: {repairs[-1]}", file=sys.stderr)
         if progress:
-            torn = f", dropped {dropped} torn line" if dropped else ""
-            print(f"resuming {out}: {len(done)} episodes recorded{torn}")
+            print(f"resuming {out}: {len(done)} episodes recorded")
     elif (out / resuming.MANIFEST).exists() or (episodes_path.exists() and episodes_path.stat().st_size > 0):
         raise UserError(f"{out} already holds a run; continue it with --resume or choose another --out")
     config = WorkerConfig(spec_path=Path(spec_path).resolve(), submission_path=submission.folder)
@@ -652,7 +655,7 @@ def _run_benchmark(
             pool.close()
             raise UserError(f"cannot write the run folder {out}: {exc.strerror or exc}") from None
     try:
-        sessions = resuming.begin_session(out, len(done), started, code)
+        sessions = resuming.begin_session(out, len(done), started, code, repairs)
     except OSError as exc:
         pool.close()
         raise _cannot_write(exc) from None

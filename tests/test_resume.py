@@ -233,3 +233,35 @@ def test_a_run_folder_from_before_sessions_were_recorded_says_so_when_resumed(re
     first, second = summary["provenance"]["sessions"]
     assert first == {"episodes_before": 0, "unrecorded": True} and second["episodes_before"] == 4
     assert any("whose machine nobody recorded" in w for w in verify_run(out, 2).warnings)
+
+
+def test_a_torn_line_dropped_is_said_under_quiet_and_recorded_in_the_session(reference, tmp_path):
+    out = tmp_path / "torn-quiet"
+    out.mkdir()
+    (out / "run.json").write_bytes((reference / "run.json").read_bytes())
+    text = (reference / "episodes.jsonl").read_text().splitlines(keepends=True)
+    torn = text[5][: len(text[5]) // 2]
+    (out / "episodes.jsonl").write_text("".join(text[:5]) + torn)
+    resumed = subprocess.run(
+        [sys.executable, "-m", "evabench.cli", "run", str(TINY), "--submission", str(GOOD), "--out", str(out),
+         "--only", "variation=patch", "--resume", "--quiet", "--no-frames"],
+        cwd=REPO, capture_output=True, text=True,
+    )  # fmt: skip
+    assert resumed.returncode == 0, resumed.stderr
+    repair = f"dropped the torn last line of episodes.jsonl ({len(torn)} bytes): its episode runs again"
+    assert resumed.stderr == f"note: {out}: {repair}\n"
+    sessions = [json.loads(line) for line in (out / "sessions.jsonl").read_text().splitlines()]
+    assert sessions[-1]["repairs"] == [repair]
+    assert comparable(out / "episodes.jsonl") == comparable(reference / "episodes.jsonl")
+
+
+def test_a_refused_resume_leaves_the_file_exactly_as_it_was(reference, tmp_path):
+    out = tmp_path / "garbage-and-torn"
+    out.mkdir()
+    (out / "run.json").write_bytes((reference / "run.json").read_bytes())
+    text = (reference / "episodes.jsonl").read_text().splitlines(keepends=True)
+    damaged = "".join(text[:2]) + "not json\n" + "".join(text[2:4]) + text[4][:40]  # garbage, and a torn last line
+    (out / "episodes.jsonl").write_text(damaged)
+    with pytest.raises(UserError, match=r"episodes.jsonl:3: not a JSON record"):
+        run_benchmark(TINY, GOOD, out, only="variation=patch", resume=True)
+    assert (out / "episodes.jsonl").read_text() == damaged
