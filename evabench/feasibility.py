@@ -25,9 +25,10 @@ import os
 from pathlib import Path
 from typing import Any
 
-from evabench import __version__
+from evabench import __version__, signals
 from evabench import records as rec
 from evabench.errors import UserError
+from evabench.files import write_atomic
 
 LABELS_FILE = "feasibility.jsonl"
 LABEL_SCHEMA = "evabench.feasibility/1"
@@ -245,7 +246,28 @@ def _resumed(path: Path, failures: dict[str, dict[str, Any]], oracle: dict[str, 
     return done
 
 
-def label_run(
+def label_run(run: Path, oracle_path: Path = DEFAULT_ORACLE, **options: Any) -> dict[str, Any]:
+    """Label every failed Best episode of the finished run in `run`; returns its summary, with the new
+    `feasibility` section (also written into its summary.json). Labels already in its feasibility.jsonl
+    are kept, not run again; with `retry_errored`, those whose oracle re-run errored are run again.
+    The run folder is locked meanwhile, as a run locks it (files.lock_folder)."""
+    from evabench.files import lock_folder
+
+    if not run.is_dir():  # load_run says what is missing
+        return _label_run(run, oracle_path, **options)
+    with signals.terminate_as_interrupt(), lock_folder(run):
+        try:
+            return _label_run(run, oracle_path, **options)
+        except OSError as exc:  # a full disk: each file is whole or untouched (files.atomic_file)
+            if exc.filename is None:
+                raise
+            raise UserError(
+                f"cannot write {exc.filename}: {exc.strerror or exc}; the labels so far are kept: run the command "
+                "again once there is room"
+            ) from None
+
+
+def _label_run(
     run: Path,
     oracle_path: Path = DEFAULT_ORACLE,
     *,
@@ -255,9 +277,6 @@ def label_run(
     argv: list[str] | None = None,
     retry_errored: bool = False,
 ) -> dict[str, Any]:
-    """Label every failed Best episode of the finished run in `run`; returns its summary, with the new
-    `feasibility` section (also written into its summary.json). Labels already in its feasibility.jsonl
-    are kept, not run again; with `retry_errored`, those whose oracle re-run errored are run again."""
     from evabench.spec import load_spec
     from evabench.submission import load_submission
     from evabench.summary import code_version, records_digest
@@ -313,8 +332,9 @@ def label_run(
             writer.close()
             if shown:
                 shown.status.end()
-    except KeyboardInterrupt:
-        raise UserError(f"interrupted; {path} keeps every finished label: run the command again to continue") from None
+    except KeyboardInterrupt as exc:  # Ctrl-C or SIGTERM
+        message = f"interrupted; {path} keeps every finished label: run the command again to continue"
+        raise signals.interrupted(exc, message) from None
     rec.write_sorted(path, labels)
     provenance = {
         "evabench": __version__,
@@ -327,9 +347,7 @@ def label_run(
         "finished": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
     }
     summary["feasibility"] = section(records, labels, oracle, provenance)
-    tmp = run / "summary.json.tmp"
-    tmp.write_text(json.dumps(summary, indent=1, sort_keys=True) + "\n")
-    os.replace(tmp, run / "summary.json")
+    write_atomic(run / "summary.json", json.dumps(summary, indent=1, sort_keys=True) + "\n")
     return summary
 
 
@@ -404,14 +422,19 @@ def _rerun(jobs, failures, config, workers: int, oracle: dict[str, str], write) 
     if not jobs:
         return
     pool = make_executor("local", config, min(workers, len(jobs)))
+    interrupted = False
     try:
         for job in jobs:
             pool.submit(job)
         for _ in jobs:
             job, outcome = pool.next_completed()
             write(label(failures[job.key], oracle, outcome))
+    except KeyboardInterrupt:
+        interrupted = True
+        raise
     finally:
-        pool.close()
+        with signals.deferred():
+            pool.close(interrupted)
 
 
 class _Progress:

@@ -15,6 +15,7 @@ Every random draw comes from the spec's seed and the episode's identity.
 
 from __future__ import annotations
 
+import contextlib
 import sys
 import time
 from collections.abc import Generator
@@ -25,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from evabench import records as rec
+from evabench import signals
 from evabench import suites as libero_suites
 from evabench.errors import UserError
 from evabench.search import PlateauStopper, make_optimizer, objective
@@ -573,7 +575,46 @@ def _film(out: Path, records: list[dict[str, Any]], summary: dict[str, Any], poo
     return index
 
 
-def run_benchmark(
+def run_benchmark(spec_path: Path, submission_path: Path, out: Path, *, resume: bool = False, **options) -> dict:
+    """Run a spec's protocol for a submission into `out`; returns the summary (also written there).
+
+    With `resume`, continue the run already in `out`: recorded episodes are kept, not run again. The folder is
+    locked for the run's life (files.lock_folder): a second run into it is refused. A fresh folder that this
+    call made and that got no run (a bad spec, a policy that does not load) is removed again. SIGTERM stops
+    it as Ctrl-C does (evabench.signals): the workers stopped, one line, the folder resumable.
+    """
+    with signals.terminate_as_interrupt():
+        try:
+            return _in_folder(spec_path, submission_path, out, resume=resume, **options)
+        except KeyboardInterrupt as exc:  # Ctrl-C or SIGTERM: the workers are stopped by now
+            message = f"interrupted; {out} keeps every finished episode: continue with --resume"
+            raise signals.interrupted(exc, message) from None
+
+
+def _in_folder(spec_path: Path, submission_path: Path, out: Path, *, resume: bool, **options) -> dict:
+    from evabench.files import LOCK_FILE, lock_folder
+    from evabench.resume import MANIFEST
+
+    made = not resume and not out.exists()
+    if made:
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise UserError(f"cannot write the run folder {out}: {exc.strerror or exc}") from None
+    if not out.is_dir():  # --resume of nothing: the manifest check says so
+        return _run_benchmark(spec_path, submission_path, out, resume=resume, **options)
+    lock = lock_folder(out)
+    try:
+        return _run_benchmark(spec_path, submission_path, out, resume=resume, **options)
+    finally:
+        if made and not (out / MANIFEST).exists():
+            (out / LOCK_FILE).unlink(missing_ok=True)
+            with contextlib.suppress(OSError):
+                out.rmdir()
+        lock.release()
+
+
+def _run_benchmark(
     spec_path: Path,
     submission_path: Path,
     out: Path,
@@ -587,15 +628,12 @@ def run_benchmark(
     resume: bool = False,
     frames: bool = True,
 ) -> dict[str, Any]:
-    """Run a spec's protocol for a submission into `out`; returns the summary (also written there).
-
-    With `resume`, continue the run already in `out`: recorded episodes are kept, not run again.
-    """
     import datetime as dt
     import json
 
     from evabench import resume as resuming
     from evabench.executors import make_executor
+    from evabench.files import write_atomic
     from evabench.spec import load_spec
     from evabench.submission import load_submission
     from evabench.summary import code_version, provenance, summarize
@@ -610,12 +648,15 @@ def run_benchmark(
     episodes_path = out / "episodes.jsonl"
     manifest = resuming.manifest(spec, submission, only)
     done: dict[str, dict[str, Any]] = {}
+    repairs: list[str] = []
     if resume:
         resuming.check_unchanged(out, manifest)
-        done, dropped = resuming.read_for_resume(episodes_path)
+        done, torn = resuming.read_for_resume(episodes_path)
+        if torn:  # said whatever --quiet asks, and recorded in the session
+            repairs.append(f"dropped the torn last line of episodes.jsonl ({torn} bytes): its episode runs again")
+            print(f"note: {out}: {repairs[-1]}", file=sys.stderr)
         if progress:
-            torn = f", dropped {dropped} torn line" if dropped else ""
-            print(f"resuming {out}: {len(done)} episodes recorded{torn}")
+            print(f"resuming {out}: {len(done)} episodes recorded")
     elif (out / resuming.MANIFEST).exists() or (episodes_path.exists() and episodes_path.stat().st_size > 0):
         raise UserError(f"{out} already holds a run; continue it with --resume or choose another --out")
     config = WorkerConfig(spec_path=Path(spec_path).resolve(), submission_path=submission.folder)
@@ -623,12 +664,15 @@ def run_benchmark(
     pool = make_executor(executor, config, workers, address)
     if not resume:
         try:
-            out.mkdir(parents=True, exist_ok=True)
             resuming.write_manifest(out, manifest)
         except OSError as exc:
             pool.close()
             raise UserError(f"cannot write the run folder {out}: {exc.strerror or exc}") from None
-    sessions = resuming.begin_session(out, len(done), started, code)
+    try:
+        sessions = resuming.begin_session(out, len(done), started, code, repairs)
+    except OSError as exc:
+        pool.close()
+        raise _cannot_write(exc) from None
     if resume:
         here = sessions[-1]["machine"]["cpu"]
         elsewhere = resuming.other_cpus(sessions[:-1], here)
@@ -645,15 +689,13 @@ def run_benchmark(
         print(f"{spec.name} v{spec.version} ({spec.hash[:12]}) x {submission.name}: up to {total} episodes")
     writer = rec.RecordWriter(episodes_path)
     display = Progress(total, already=len(done)) if progress else None
+    interrupted = False
 
     def write(record: dict[str, Any]) -> None:
         try:
             writer.write(record)
         except OSError as exc:
-            raise UserError(
-                f"cannot write {episodes_path}: {exc.strerror or exc}; the episodes recorded so far are intact, "
-                "continue with --resume once there is room"
-            ) from None
+            raise _cannot_write(exc, episodes_path) from None
 
     try:
         try:
@@ -681,8 +723,26 @@ def run_benchmark(
             if note:
                 print(f"note: {note}")
     except KeyboardInterrupt:
-        raise UserError(f"interrupted; {out} keeps every finished episode: continue with --resume") from None
+        interrupted = True
+        raise
+    except OSError as exc:  # a full disk while rewriting, filming or labelling: named, nothing half-written
+        if exc.filename is None:
+            raise
+        raise _cannot_write(exc) from None
     finally:
-        pool.close()
-    (out / "summary.json").write_text(json.dumps(summary, indent=1, sort_keys=True) + "\n")
+        with signals.deferred():  # a second Ctrl-C waits until the workers are stopped
+            pool.close(interrupted)
+    try:
+        write_atomic(out / "summary.json", json.dumps(summary, indent=1, sort_keys=True) + "\n")
+    except OSError as exc:
+        raise _cannot_write(exc) from None
     return summary
+
+
+def _cannot_write(exc: OSError, path: Path | None = None) -> UserError:
+    """The one line for a run that could not write a file (a full disk): which, why, and how to go on. Every file
+    is written whole or not at all (files.atomic_file), so the folder resumes."""
+    return UserError(
+        f"cannot write {path or exc.filename}: {exc.strerror or exc}; the episodes recorded so far are intact, "
+        "continue with --resume once there is room"
+    )
