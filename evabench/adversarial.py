@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from evabench import suites
-from evabench.demos import DemoJob, DemoPlan, parse_range, prepare
+from evabench.demos import DemoJob, DemoPlan
 from evabench.errors import UserError
 from evabench.render import Camera
 from evabench.search.optimizer import Distribution
@@ -37,8 +37,8 @@ OVERSAMPLE = 2
 def adversarial_plan(run: Path, spec_path: Path | None, *, per_task: int, inits: tuple[int, ...] | None,
                      seed: int, oversample: int = OVERSAMPLE) -> DemoPlan:  # fmt: skip
     """The plan of demonstrations under the configurations the run `run` found (see the module's docstring)."""
+    from evabench.runfolder import load_run
     from evabench.spec import load_spec
-    from evabench.verify import load_run
 
     summary, manifest, _, problems = load_run(run)
     if problems:
@@ -100,36 +100,3 @@ def _group(spec, search: dict[str, Any], count: int, inits: tuple[int, ...], see
         DemoJob(task, int(inits[order[i % len(inits)]]), kind, params, source, i)
         for i, (params, source) in enumerate(worst + sampled)
     ]
-
-
-def register(subparsers) -> None:
-    p = subparsers.add_parser(
-        "adversarial-data", help="write a demonstration plan from the configurations a run's search found"
-    )
-    p.add_argument("run", type=Path, help="a finished run folder")
-    p.add_argument("--out", type=Path, required=True, help="folder for the plan (then: evabench demos --plan OUT)")
-    p.add_argument("--per-task", type=int, default=20, help="demonstrations kept per task and variation (20)")
-    p.add_argument("--oversample", type=int, default=OVERSAMPLE,
-                   help=f"configurations listed per kept demonstration ({OVERSAMPLE})")  # fmt: skip
-    p.add_argument("--inits", help="init states to demonstrate from (default: every one the run's spec leaves out)")
-    p.add_argument("--spec", type=Path, help="the run's spec file (default: the path its run.json names)")
-    p.add_argument("--seed", type=int, default=0)
-    p.set_defaults(handler=cmd_adversarial_data)
-
-
-def cmd_adversarial_data(args) -> int:
-    if args.per_task < 1 or args.oversample < 1:
-        raise UserError("--per-task and --oversample must be at least 1")
-    inits = parse_range(args.inits, "--inits") if args.inits else None
-    plan = adversarial_plan(args.run, args.spec, per_task=args.per_task, inits=inits, seed=args.seed,
-                            oversample=args.oversample)  # fmt: skip
-    todo = prepare(plan, args.out)
-    groups: dict[tuple[int, str], int] = {}
-    for job in plan.episodes:
-        groups[(job.task, job.variation)] = groups.get((job.task, job.variation), 0) + 1
-    print(
-        f"{args.out / 'demos.json'}: {len(plan.episodes)} configurations in {len(groups)} (task, variation) "
-        f"groups from {args.run}, at most {plan.keep_per_group} kept per group; {len(todo)} still to collect"
-    )
-    print(f"collect them with: evabench demos --plan {args.out} --workers 2")
-    return 0

@@ -1,11 +1,20 @@
 """`evabench check-policy`: a conformance report for a policy plugin, on real LIBERO observations.
 
 Like Gymnasium's env checker, for policies: it loads the submission, runs the
-policy for a few steps in a real scene and reports what it observes, the shape,
+policy for a few steps in a real scene, as a benchmark run runs it (a chunk
+executed as its interface says), and reports what it observes, the shape,
 range and finiteness of its actions, the time per call, whether several
 different episodes batched together act as each does alone, and whether the
-same seed and observations give the same actions. Anything that
-would break a benchmark run is a failure.
+same seed and observations give the same actions; then it closes the policy.
+Anything that would break a benchmark run is a failure.
+
+Each check is a public function a plugin author can call from their own tests
+on a policy object (`check_interface`, `check_actions`, `check_batch`,
+`check_determinism`), each returning a `Report`; `check_policy` composes them
+for a submission:
+
+    report = check_actions(MyPolicy(), steps=3)
+    assert not report.failed, report.lines()
 """
 
 from __future__ import annotations
@@ -18,11 +27,11 @@ from typing import Any
 import numpy as np
 
 from evabench import suites
-from evabench.episode import call_with_timeout, describe, run_episode, run_episodes_batched
-from evabench.errors import UserError
+from evabench.episode import run_episode, run_episodes_batched
 from evabench.policy import OLD_ACT_BATCH, PolicyLoadError, act_batch_takes_tasks, as_action_chunk, task_context
 from evabench.scene import LiberoScene
 from evabench.submission import Submission
+from evabench.work import close_policy
 
 PASS, WARN, FAIL = "ok", "warn", "FAIL"
 BATCH_STEPS = 6
@@ -45,6 +54,9 @@ class Report:
     def add(self, status: str, check: str, detail: str) -> None:
         self.findings.append(Finding(status, check, detail))
 
+    def extend(self, other: Report) -> None:
+        self.findings += other.findings
+
     @property
     def failed(self) -> bool:
         return any(f.status == FAIL for f in self.findings)
@@ -54,18 +66,10 @@ class Report:
         return [f"  {f.status:4s}  {f.check:{width}s}  {f.detail}" for f in self.findings]
 
 
-def check_policy(
-    submission: Submission, *, suite: str = "libero_spatial", task: int = 0, steps: int = 5, init: int = 0
-) -> Report:
+def check_interface(policy: Any) -> Report:
+    """What the policy declares it observes and how its actions are executed (always passes: it says)."""
     report = Report()
-    try:
-        loaded = submission.load_policy()
-    except PolicyLoadError as exc:
-        report.add(FAIL, "load", str(exc))
-        return report
-    policy = loaded.policy
     interface = policy.interface
-    report.add(PASS, "load", f"{loaded.entry} ({loaded.how})")
     cams = ", ".join(f"{c.name} {c.height}x{c.width}" for c in interface.cameras) or "no camera"
     report.add(
         PASS,
@@ -75,57 +79,155 @@ def check_policy(
         f"{interface.execute_steps or 'whole'}; declared "
         f"{'deterministic' if interface.deterministic else 'stochastic'}",
     )
-    with LiberoScene(suite, task, cameras=interface.cameras) as scene:
-        ctx = task_context(suite, task, seed=0)
-        first = _rollout(scene, policy, ctx, init, steps, submission.call_timeout, report)
-        if first is None:
-            return report
-        actions, seconds, observations = first
-        _report_actions(actions, report)
-        median = statistics.median(seconds)
-        report.add(PASS, "time per call", f"median {median * 1e3:.1f} ms, max {max(seconds) * 1e3:.1f} ms")
-        if max(seconds) > 0.5 * submission.call_timeout:
-            report.add(WARN, "timeout margin", f"a call took over half the {submission.call_timeout:g} s timeout")
-        _check_batch(policy, scene, suite, task, init, steps, submission.call_timeout, report)
-        second = _rollout(scene, policy, ctx, init, steps, submission.call_timeout, Report())
-        same = second is not None and all(np.array_equal(a, b) for a, b in zip(actions, second[0], strict=True))
-        if same:
-            report.add(PASS, "determinism", "two episodes with the same seed gave identical actions")
-        elif interface.deterministic:
-            report.add(FAIL, "determinism", "declared deterministic, but the same seed gave different actions")
-        else:
-            report.add(
-                WARN, "determinism", "actions differ between runs (declared stochastic: verify compares outcomes)"
-            )
     return report
 
 
-def _rollout(scene, policy, ctx, init, steps, timeout, report) -> tuple[list, list, list] | None:
-    scene.reset(init)
+def check_actions(
+    policy: Any, scene: LiberoScene | None = None, *, suite: str = "libero_spatial", task: int = 0, init: int = 0,
+    steps: int = 5, timeout: float = 60.0,
+) -> Report:  # fmt: skip
+    """An episode of `steps` steps run as a benchmark run runs it (a chunk executed as the interface says):
+    the actions' shape, finiteness and range, and the time per call. Builds the task's scene unless given one."""
+    report = Report()
+    with _scene(scene, suite, task, policy) as sc:
+        rollout = _rollout(sc, policy, task_context(suite, task, seed=0), init, steps, timeout, report)
+    if rollout is None:
+        return report
+    _report_actions(rollout.chunks, report)
+    median = statistics.median(rollout.seconds)
+    report.add(PASS, "time per call", f"median {median * 1e3:.1f} ms, max {max(rollout.seconds) * 1e3:.1f} ms")
+    if max(rollout.seconds) > 0.5 * timeout:
+        report.add(WARN, "timeout margin", f"a call took over half the {timeout:g} s timeout")
+    return report
+
+
+def check_batch(
+    policy: Any, scene: LiberoScene | None = None, *, suite: str = "libero_spatial", task: int = 0, init: int = 0,
+    steps: int = 5, timeout: float = 60.0,
+) -> Report:  # fmt: skip
+    """Different episodes batched together (act_batch) against each run alone: the same actions, or their
+    states mix (see `_check_batch`)."""
+    report = Report()
+    with _scene(scene, suite, task, policy) as sc:
+        _check_batch(policy, sc, suite, task, init, steps, timeout, report)
+    return report
+
+
+def check_determinism(
+    policy: Any, scene: LiberoScene | None = None, *, suite: str = "libero_spatial", task: int = 0, init: int = 0,
+    steps: int = 5, timeout: float = 60.0,
+) -> Report:  # fmt: skip
+    """Two episodes with the same seed and init state: the same actions, as a policy declared deterministic
+    must give (verify compares its action hashes)."""
+    report = Report()
+    with _scene(scene, suite, task, policy) as sc:
+        runs = [_rollout(sc, policy, task_context(suite, task, seed=0), init, steps, timeout, Report())
+                for _ in range(2)]  # fmt: skip
+    if None in runs:
+        report.add(FAIL, "determinism", "an episode failed (see check_actions)")
+        return report
+    if np.array_equal(runs[0].actions, runs[1].actions):
+        report.add(PASS, "determinism", "two episodes with the same seed gave identical actions")
+    elif policy.interface.deterministic:
+        report.add(FAIL, "determinism", "declared deterministic, but the same seed gave different actions")
+    else:
+        report.add(WARN, "determinism", "actions differ between runs (declared stochastic: verify compares outcomes)")
+    return report
+
+
+def check_policy(
+    submission: Submission, *, suite: str = "libero_spatial", task: int = 0, steps: int = 5, init: int = 0
+) -> Report:
+    """Every check, in one scene: load, interface, actions, batch, determinism; the policy closed at the end."""
+    report = Report()
     try:
-        call_with_timeout(lambda: policy.reset(ctx), timeout)
-    except Exception as exc:
-        report.add(FAIL, "reset", describe(exc))
-        return None
-    actions, seconds, observations = [], [], []
-    for _ in range(steps):
-        observation = scene.observe(privileged=policy.interface.privileged)
-        observations.append(observation)
+        loaded = submission.load_policy()
+    except PolicyLoadError as exc:
+        report.add(FAIL, "load", str(exc))
+        return report
+    policy = loaded.policy
+    report.add(PASS, "load", f"{loaded.entry} ({loaded.how})")
+    options = {"suite": suite, "task": task, "init": init, "steps": steps, "timeout": submission.call_timeout}
+    try:
+        report.extend(check_interface(policy))
+        with LiberoScene(suite, task, cameras=policy.interface.cameras) as scene:
+            acted = check_actions(policy, scene, **options)
+            report.extend(acted)
+            if not acted.failed:
+                report.extend(check_batch(policy, scene, **options))
+                report.extend(check_determinism(policy, scene, **options))
+    finally:
+        close_policy(policy, submission.name)
+    return report
+
+
+class _scene:
+    """The scene given, or the task's, built for the policy's cameras and closed afterwards."""
+
+    def __init__(self, scene: LiberoScene | None, suite: str, task: int, policy: Any):
+        self.given, self.built = scene, None
+        self.args = (suite, task, policy.interface.cameras)
+
+    def __enter__(self) -> LiberoScene:
+        if self.given is not None:
+            return self.given
+        suite, task, cameras = self.args
+        self.built = LiberoScene(suite, task, cameras=cameras)
+        return self.built
+
+    def __exit__(self, *exc: object) -> None:
+        if self.built is not None:
+            self.built.close()
+
+
+@dataclass
+class _Rollout:
+    actions: np.ndarray
+    """(steps, 7): the actions executed, as a run executes them."""
+    chunks: list[np.ndarray]
+    """What each act call returned, as (k, 7)."""
+    seconds: list[float]
+
+
+class _Recorder:
+    """The policy, with what each call returned and how long it took noted; reset's failure told apart."""
+
+    def __init__(self, policy: Any):
+        self.policy, self.interface = policy, policy.interface
+        self.chunks: list[np.ndarray] = []
+        self.seconds: list[float] = []
+        self.reset_failed = False
+
+    def reset(self, task):
+        try:
+            self.policy.reset(task)
+        except Exception:
+            self.reset_failed = True
+            raise
+
+    def act(self, observation):
         t0 = time.perf_counter()
         try:
-            raw = call_with_timeout(lambda obs=observation: policy.act(obs), timeout)
-        except Exception as exc:
-            report.add(FAIL, "act", describe(exc))
-            return None
-        seconds.append(time.perf_counter() - t0)
-        try:
-            chunk = as_action_chunk(raw)
-        except ValueError as exc:
-            report.add(FAIL, "action", str(exc))
-            return None
-        actions.append(chunk)
-        scene.step(chunk[0])
-    return actions, seconds, observations
+            raw = self.policy.act(observation)
+        finally:
+            self.seconds.append(time.perf_counter() - t0)
+        self.chunks.append(as_action_chunk(raw))
+        return raw
+
+
+def _rollout(scene, policy, ctx, init, steps, timeout, report) -> _Rollout | None:
+    """An episode of `steps` steps, as a run runs it (run_episode); None, with a FAIL, if the policy failed."""
+    recorder = _Recorder(policy)
+    result = run_episode(scene, recorder, ctx, init, max_steps=steps, call_timeout=timeout)
+    if result.error is not None:
+        if recorder.reset_failed:
+            report.add(FAIL, "reset", result.error)
+        elif result.error.startswith("policy returned a bad action: "):
+            report.add(FAIL, "action", result.error.removeprefix("policy returned a bad action: "))
+        else:
+            report.add(FAIL, "act", result.error)
+        return None
+    return _Rollout(result.actions, recorder.chunks, recorder.seconds)
 
 
 def _report_actions(actions: list[np.ndarray], report: Report) -> None:
@@ -244,4 +346,7 @@ def run_check(submission: Submission, **kwargs: Any) -> int:
     return 0
 
 
-__all__ = ["Report", "UserError", "check_policy", "run_check"]
+__all__ = [
+    "FAIL", "PASS", "WARN", "Finding", "Report",
+    "check_actions", "check_batch", "check_determinism", "check_interface", "check_policy", "run_check",
+]  # fmt: skip

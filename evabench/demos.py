@@ -456,7 +456,7 @@ def next_wave(plan: DemoPlan, folder: Path, todo: list[DemoJob]) -> list[DemoJob
 def collect(plan: DemoPlan, folder: Path, *, workers: int = 1, stream=sys.stderr) -> list[Path]:
     """Collect every episode of the plan not yet in `folder` (in waves, with `keep_per_group`), then write
     the per-task files."""
-    from evabench.run import Progress
+    from evabench.console import Progress
 
     pending = prepare(plan, folder)
     todo = next_wave(plan, folder, pending)
@@ -588,32 +588,6 @@ def parse_range(text: str, what: str) -> tuple[int, ...]:
 # -- the command line
 
 
-def register(subparsers) -> None:
-    """Add `demos` to the `evabench` command's subparsers."""
-    p = subparsers.add_parser("demos", help="record oracle demonstrations (or a DAgger round) as HDF5")
-    p.add_argument("--plan", type=Path, metavar="FOLDER",
-                   help="collect the plan in FOLDER/demos.json (e.g. written by adversarial-data) into FOLDER; "
-                        "only --workers applies")  # fmt: skip
-    p.add_argument("--suite")
-    p.add_argument("--tasks", default="all", help="task indices, e.g. 0-9 or 0,3 (default: all)")
-    p.add_argument("--inits", default="10-49", help="init-state indices (default: 10-49)")
-    p.add_argument("--out", type=Path, help="folder for the files (resumes what is there)")
-    p.add_argument("--cameras", default="agentview,wrist")
-    p.add_argument("--size", type=int, default=128, help="image height and width (default: 128)")
-    p.add_argument("--max-steps", type=int, help="step limit (default: the suite's)")
-    p.add_argument("--wait-steps", type=int, default=10)
-    p.add_argument("--antialias", action="store_true", help="multisampled rendering (match the evaluation spec)")
-    p.add_argument("--profile", choices=sorted(PROFILES),
-                   help="draw with this render profile (match the evaluation spec's render.profile)")  # fmt: skip
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--noise", type=float, default=0.0, help="std of noise on executed arm commands")
-    p.add_argument("--learner", help="submission folder: collect a DAgger round with it acting")
-    p.add_argument("--beta", type=float, default=0.0, help="DAgger: probability a step executes the expert's action")
-    p.add_argument("--successes-only", action="store_true", help="leave failed episodes out of the task files")
-    p.add_argument("--workers", type=int, default=1)
-    p.set_defaults(handler=cmd_demos)
-
-
 def parse_cameras(text: str) -> tuple[str, ...]:
     """'agentview,wrist' -> the camera names, each one evabench knows."""
     from evabench.render import CAMERA_ALIASES
@@ -622,55 +596,6 @@ def parse_cameras(text: str) -> tuple[str, ...]:
     if not names or any(c not in CAMERA_ALIASES for c in names):
         raise UserError(f"--cameras: choose among {', '.join(CAMERA_ALIASES)} (got {text})")
     return names
-
-
-def cmd_demos(args) -> int:
-    from evabench import suites
-
-    if args.plan is not None:
-        return collect_plan(args.plan, args.workers)
-    if args.suite is None or args.out is None:
-        raise UserError("demos: give --suite and --out, or --plan FOLDER")
-    suites.require_known(args.suite)
-    count = len(suites.suite_tasks(args.suite))
-    tasks = tuple(range(count)) if args.tasks == "all" else parse_range(args.tasks, "--tasks")
-    inits = parse_range(args.inits, "--inits")
-    if any(not 0 <= t < count for t in tasks):
-        raise UserError(f"--tasks: {args.suite} has tasks 0-{count - 1}")
-    names = parse_cameras(args.cameras)
-    if args.size < 8 or args.workers < 1 or args.noise < 0 or not 0 <= args.beta <= 1:
-        raise UserError("--size must be at least 8, --workers at least 1, --noise >= 0, --beta in [0, 1]")
-    if args.profile and args.antialias:
-        raise UserError("--antialias: a render profile sets anti-aliasing itself; give --profile alone")
-    learner_sha: tuple[tuple[str, str], ...] = ()
-    if args.learner:
-        from evabench.submission import load_submission
-
-        learner_sha = load_submission(args.learner).weights
-    plan = DemoPlan(
-        suite=args.suite,
-        tasks=tasks,
-        inits=inits,
-        cameras=tuple(Camera(name, args.size, args.size) for name in names),
-        max_steps=args.max_steps or suites.DEFAULT_MAX_STEPS[args.suite],
-        wait_steps=args.wait_steps,
-        antialias=args.antialias,
-        profile=args.profile,
-        seed=args.seed,
-        noise=args.noise,
-        learner=str(args.learner) if args.learner else None,
-        beta=args.beta,
-        keep_failures=not args.successes_only,
-        learner_sha256=learner_sha,
-    )
-    began = time.perf_counter()
-    written = collect(plan, args.out, workers=args.workers)
-    succeeded, steps = summarize(args.out, plan)
-    print(
-        f"{len(plan.jobs())} episodes ({succeeded} succeeded, {steps} steps) in {len(written)} task files "
-        f"under {args.out}; this call took {time.perf_counter() - began:.0f} s"
-    )
-    return 0
 
 
 def collect_plan(folder: Path, workers: int) -> int:

@@ -277,10 +277,10 @@ def _label_run(
     argv: list[str] | None = None,
     retry_errored: bool = False,
 ) -> dict[str, Any]:
+    from evabench.runfolder import load_run, manifest_path
     from evabench.spec import load_spec
     from evabench.submission import load_submission
     from evabench.summary import code_version, records_digest
-    from evabench.verify import load_run, manifest_path
     from evabench.work import WorkerConfig, job_from
 
     started = dt.datetime.now(dt.UTC)
@@ -441,7 +441,7 @@ class _Progress:
     """The labelling's status line: labels done of those to do, and the count of each label."""
 
     def __init__(self, total: int):
-        from evabench.run import StatusLine
+        from evabench.console import StatusLine
 
         self.status = StatusLine()
         self.total = total

@@ -177,7 +177,7 @@ class LiberoScene:
         self.fixture_poses = self._fixture_poses()
         self.table = find_table_top(self.model, self.data, np.asarray(self.env.workspace_offset, dtype=float))
         self.xml_compiles = 1
-        if any(self._needs_xml(v) for v in self.variations.values()):
+        if any(v.adds_xml for v in self.variations.values()):
             self._extend_xml()
         for v in self.variations.values():
             v.bind(self)
@@ -199,13 +199,8 @@ class LiberoScene:
 
     @property
     def added_light(self) -> Callable[[], AddedLight | None] | None:
-        """What gives the light evabench draws in the current episode (the illumination variation's)."""
-        illumination = self.variations.get("illumination")
-        return illumination.light if illumination is not None else None
-
-    @staticmethod
-    def _needs_xml(variation: Variation) -> bool:
-        return variation.kind == "patch"
+        """What gives the light evabench draws in the current episode (the variation's that adds one)."""
+        return next((v.light for v in self.variations.values() if v.adds_light), None)
 
     def _fixture_poses(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         m = self.model

@@ -58,7 +58,6 @@ import argparse
 import dataclasses
 import itertools
 import signal
-import sys
 import threading
 import time
 import traceback
@@ -440,28 +439,3 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default="openpi",
         help="orientation of images from clients that do not name theirs (default openpi: as openpi's LIBERO client)",
     )
-
-
-def register(subparsers) -> None:
-    """Add `serve` to the `evabench` command's subparsers."""
-    p = subparsers.add_parser("serve", help="serve a submission's policy over openpi's websocket protocol")
-    add_arguments(p)
-    p.set_defaults(handler=cmd_serve)
-
-
-def cmd_serve(args: argparse.Namespace) -> int:
-    if not 0 <= args.port <= 65535:
-        raise UserError(f"--port must be between 0 and 65535 (got {args.port})")
-    serve(args.submission, args.host, args.port, image_orientation=args.image_orientation)
-    return 0
-
-
-def main(argv: list[str] | None = None) -> int:
-    """`python -m evabench.serve SUBMISSION [--host H] [--port P]`, as `evabench serve`."""
-    from evabench.cli import main as cli_main
-
-    return cli_main(["serve", *(sys.argv[1:] if argv is None else argv)])
-
-
-if __name__ == "__main__":
-    sys.exit(main())

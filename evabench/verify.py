@@ -23,7 +23,6 @@ the simulator state, the policy's inputs or its actions differ (`why`).
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from collections import defaultdict
@@ -35,10 +34,11 @@ from typing import Any
 import numpy as np
 
 from evabench import records as rec
-from evabench.errors import UserError, clip
+from evabench.errors import UserError
 from evabench.replay import Replayed, first_mismatch, replay_records
 from evabench.resume import other_cpus
 from evabench.run import PLAN_TOLERANCE
+from evabench.runfolder import check_manifest, load_run, manifest_path
 from evabench.seeding import derive_rng
 from evabench.summary import cpu_model
 
@@ -114,74 +114,6 @@ class _Replay:
 
     def close(self):
         pass
-
-
-def read_run_file(run: Path, name: str) -> str:
-    """The text of one of a run's files; a missing or unreadable one is a UserError naming it."""
-    path = run / name
-    try:
-        return path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise UserError(f"{run}: not a finished run ({name} missing)") from None
-    except UnicodeDecodeError as exc:
-        raise UserError(f"{path}: not UTF-8 text (byte {exc.start})") from None
-    except OSError as exc:
-        raise UserError(f"{path}: cannot read: {clip(exc.strerror or exc)}") from None
-
-
-def parse_json(text: str, where: str) -> Any:
-    """JSON text, or a UserError naming `where` and the line and column of the fault."""
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise UserError(f"{where}: not valid JSON (line {exc.lineno}, column {exc.colno})") from None
-    except RecursionError:
-        raise UserError(f"{where}: not valid JSON (nested too deeply)") from None
-
-
-def load_run(run: Path) -> tuple[dict[str, Any], dict[str, Any], list[dict[str, Any]], list[str]]:
-    """summary, manifest, records, and the integrity problems found while reading them."""
-    problems: list[str] = []
-    texts = {name: read_run_file(run, name) for name in ("summary.json", "run.json", "episodes.jsonl")}
-    summary = parse_json(texts["summary.json"], str(run / "summary.json"))
-    manifest = parse_json(texts["run.json"], str(run / "run.json"))
-    try:
-        rec.check_summary(summary, "summary.json")
-    except rec.RecordError as exc:
-        raise UserError(str(exc)) from None
-    except RecursionError:
-        raise UserError(f"{run / 'summary.json'}: nested too deeply") from None
-    records = []
-    for number, line in enumerate(texts["episodes.jsonl"].splitlines(), start=1):
-        where = f"episodes.jsonl:{number}"
-        try:
-            record = json.loads(line)
-            rec.check_record(record, where)
-        except json.JSONDecodeError as exc:
-            problems.append(f"{where}: not a JSON record (column {exc.colno})")
-            continue
-        except rec.RecordError as exc:
-            problems.append(str(exc))
-            continue
-        except RecursionError:
-            problems.append(f"{where}: nested too deeply")
-            continue
-        records.append(record)
-    return summary, manifest, records, problems
-
-
-def _check_manifest(run: Path, manifest: Any) -> None:
-    if not isinstance(manifest, dict):
-        raise UserError(f"{run / 'run.json'}: not a run manifest (expected a JSON object)")
-    if not isinstance(manifest.get("only"), str | None):
-        raise UserError(f"{run / 'run.json'}: only: must be a selection text or null (got {clip(manifest['only'])})")
-
-
-def manifest_path(run: Path, manifest: dict[str, Any], key: str) -> Path:
-    value = manifest.get(key)
-    if not isinstance(value, str) or not value:
-        raise UserError(f"{run / 'run.json'}: {key}: must be a path (got {clip(value)}); name it with --{key[:-5]}")
-    return Path(value)
 
 
 def check_integrity(run: Path, spec, submission, summary, manifest, records) -> list[str]:
@@ -361,7 +293,7 @@ def verify_run(
     from evabench.work import Worker, WorkerConfig, job_from
 
     summary, manifest, records, problems = load_run(run)
-    _check_manifest(run, manifest)
+    check_manifest(run, manifest)
     report = VerifyReport(problems=problems)
     spec_path = spec_path or manifest_path(run, manifest, "spec_path")
     submission_path = submission_path or manifest_path(run, manifest, "submission_path")

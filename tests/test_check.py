@@ -70,3 +70,46 @@ def test_wrong_shape_fails(submission_for):
     report = check_policy(submission_for("tests.plugins.faulty:WrongShapePolicy"), steps=2)
     assert statuses(report)["action"] == FAIL
     assert report.failed
+
+
+def test_each_check_is_a_public_function_a_plugin_author_can_call():
+    from evabench import check_actions, check_determinism, check_interface
+    from tests.plugins.faulty import ChunkPolicy, NaNPolicy
+
+    chunky = ChunkPolicy()
+    acted = check_actions(chunky, steps=6)
+    assert not acted.failed, acted.lines()
+    assert statuses(acted)["action shape"] == "ok"
+    # executed as a run executes it: 2 of each chunk of 4, so 6 steps take 3 calls
+    assert [f.detail for f in acted.findings if f.check == "action shape"] == ["chunks of 4 x 7"]
+    calls = []
+    chunky.act = lambda observation, act=chunky.act: calls.append(1) or act(observation)
+    assert not check_determinism(chunky, steps=6).failed and len(calls) == 2 * 3
+    assert "chunks executed 2" in check_interface(chunky).findings[0].detail
+    bad = check_actions(NaNPolicy(), steps=4)
+    assert bad.failed and statuses(bad)["action"] == FAIL
+
+
+def test_check_policy_closes_the_policy(tmp_path, submission_for):
+    submission = submission_for("tests.plugins.faulty:ClosingPolicy")
+    text = (submission.folder / "submission.yaml").read_text()
+    (submission.folder / "submission.yaml").write_text(text.replace("kwargs: {}", f"kwargs: {{folder: '{tmp_path}'}}"))
+    report = check_policy(load_submission(submission.folder), steps=3)
+    assert not report.failed, report.lines()
+    assert [p.read_text() for p in tmp_path.glob("closed-*")] == ["1"]
+
+
+def test_the_plugin_api_is_one_import_and_loads_nothing_heavy():
+    script = (
+        "import sys, evabench\n"
+        "assert 'mujoco' not in sys.modules and 'torch' not in sys.modules\n"
+        "from evabench import ACTION_DIM, Camera, Observation, Policy, PolicyInterface, TaskContext\n"
+        "import evabench.policy, evabench.render, evabench.scene\n"
+        "assert (Observation, PolicyInterface, Camera) == "
+        "(evabench.scene.Observation, evabench.policy.PolicyInterface, evabench.render.Camera)\n"
+        "assert set(evabench.__all__) >= {'Camera', 'Observation', 'PolicyInterface', 'TaskContext', 'Policy'}\n"
+        "assert all(getattr(evabench, name) is not None for name in evabench.__all__)\n"
+        "print('ok')\n"
+    )
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, cwd=REPO, timeout=120)
+    assert out.stdout.strip() == "ok", out.stderr

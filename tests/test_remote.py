@@ -27,7 +27,7 @@ from evabench.policies.remote import (
 from evabench.policy import TaskContext, load_policy, task_context
 from evabench.render import Camera, Drawing
 from evabench.scene import LiberoScene, Observation
-from evabench.serve import PolicyServer, as_image, proprio_from_state, register
+from evabench.serve import PolicyServer, as_image, proprio_from_state
 from evabench.submission import load_submission
 from tests.conftest import REPO, freeze, kill
 
@@ -39,11 +39,11 @@ FAST = {"image_size": 64, "connect_timeout": 3.0, "reply_timeout": 10.0, "retrie
 
 
 class Server:
-    """`python -m evabench.serve SUBMISSION` in a subprocess, on 127.0.0.1 (port 0: a free one)."""
+    """`python -m evabench serve SUBMISSION` in a subprocess, on 127.0.0.1 (port 0: a free one)."""
 
     def __init__(self, submission=TOY, port=0):
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "evabench.serve", str(submission), "--host", "127.0.0.1", "--port", str(port)],
+            [sys.executable, "-m", "evabench", "serve", str(submission), "--host", "127.0.0.1", "--port", str(port)],
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
             text=True,
@@ -551,7 +551,7 @@ def test_serve_stops_on_ctrl_c_even_when_started_with_sigint_ignored():
 
 def test_serve_refuses_a_bad_submission_in_one_line(tmp_path):
     out = subprocess.run(
-        [sys.executable, "-m", "evabench.serve", str(tmp_path), "--port", "0"],
+        [sys.executable, "-m", "evabench", "serve", str(tmp_path), "--port", "0"],
         capture_output=True,
         text=True,
         cwd=REPO,
@@ -560,12 +560,10 @@ def test_serve_refuses_a_bad_submission_in_one_line(tmp_path):
     assert out.returncode == 2 and out.stderr.startswith("error: ") and "Traceback" not in out.stderr
 
 
-def test_register_adds_the_serve_subcommand():
-    import argparse
+def test_the_command_line_has_the_serve_subcommand():
+    from evabench.cli import build_parser
 
-    parser = argparse.ArgumentParser()
-    register(parser.add_subparsers())
-    args = parser.parse_args(["serve", "submissions/x", "--port", "9001"])
+    args = build_parser().parse_args(["serve", "submissions/x", "--port", "9001"])
     assert (args.port, args.host, args.image_orientation) == (9001, "127.0.0.1", "openpi")
     assert args.handler.__name__ == "cmd_serve"
 

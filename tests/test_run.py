@@ -279,7 +279,7 @@ def test_batched_executor_gives_the_unbatched_episodes_and_frames(tmp_path):
 def test_progress_on_a_terminal_redraws_one_line_and_elsewhere_writes_plain_lines_now_and_then():
     import io
 
-    from evabench.run import StatusLine
+    from evabench.console import StatusLine
 
     class Terminal(io.StringIO):
         def isatty(self):
@@ -356,7 +356,7 @@ def test_a_policy_whose_close_fails_loses_no_episode(tmp_path, fault, monkeypatc
 def test_the_eta_counts_what_is_left_at_its_step_limit():
     import io
 
-    from evabench.run import Progress
+    from evabench.console import Progress
 
     shown = Progress(10, stream=io.StringIO())
     shown.started = 0.0

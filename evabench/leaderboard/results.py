@@ -13,7 +13,7 @@ every check passes:
   it belongs); `submission.yaml` names its folder and the summary's spec names
   the folder above it;
 - each file is there; `submission.yaml` passes its schema;
-- `evabench.verify.load_run`: the summary's schema and every record's schema
+- `evabench.runfolder.load_run`: the summary's schema and every record's schema
   and digest;
 - the spec: the result is checked against a spec the leaderboard trusts, found
   by its hash among the spec files of `--specs` (default `benchmark_specs/`),
@@ -273,7 +273,8 @@ def summary_spec_name(path: Path) -> str | None:
 def check_result(folder: Path, specs: dict[str, Spec]) -> tuple[Result | None, list[str]]:
     """The result in `folder` if it passes every check, else None and the problems."""
     from evabench.resume import submission_fingerprint
-    from evabench.verify import check_integrity, load_run
+    from evabench.runfolder import load_run
+    from evabench.verify import check_integrity
 
     missing = [name for name in RESULT_FILES if not (folder / name).is_file()]
     if missing:
@@ -368,7 +369,7 @@ def check_filable(run: Path, partial: bool = False, spec_path: Path | None = Non
 
     The spec is `spec_path`, else the one the run names (run.json's `spec_path`), as `evabench verify` reads it.
     """
-    from evabench.verify import load_run
+    from evabench.runfolder import load_run
 
     summary, manifest, records, problems = load_run(run)
     if problems:

@@ -61,6 +61,8 @@ class Spotlight:
 
 class Illumination:
     kind = "illumination"
+    adds_xml = False
+    adds_light = True
 
     def __init__(self, settings: Any):
         self.settings = settings

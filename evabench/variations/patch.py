@@ -27,6 +27,8 @@ LIFT = 0.0005
 
 class Patch:
     kind = "patch"
+    adds_xml = True
+    adds_light = False
 
     def __init__(self, settings: Any):
         self.settings = settings

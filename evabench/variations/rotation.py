@@ -56,6 +56,8 @@ def lowest_point(model: mujoco.MjModel, data: mujoco.MjData, geoms: np.ndarray) 
 
 class Rotation:
     kind = "rotation"
+    adds_xml = False
+    adds_light = False
 
     def __init__(self, settings: Any):
         self.settings = settings

@@ -12,8 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from evabench.policy import PolicyInterface
-from evabench.render import Camera
+from evabench import Camera, PolicyInterface
 
 
 class ExamplePolicy:

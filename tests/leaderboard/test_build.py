@@ -11,8 +11,9 @@ from html import escape
 import pytest
 import yaml
 
+from evabench.cli.results import register_leaderboard
 from evabench.errors import UserError
-from evabench.leaderboard import build_site, register
+from evabench.leaderboard import build_site
 from evabench.leaderboard.build import MARKER
 from tests.leaderboard.conftest import GOOD, HOSTILE_NAME, MINI, REPORTED, SPECS, TINY, board, board_id
 
@@ -21,7 +22,7 @@ INCLUDED = ["mini-smoke/good", "tiny/good", "tiny/hostile"]
 
 def cli(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="evabench")
-    register(parser.add_subparsers())
+    register_leaderboard(parser.add_subparsers())
     args = parser.parse_args(argv)
     return args.handler(args)
 

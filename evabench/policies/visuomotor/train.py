@@ -430,32 +430,3 @@ def write_log(log: list[dict], out: Path) -> None:
     plt.rcParams["svg.hashsalt"] = "evabench"
     fig.savefig(out / "loss.svg", metadata={"Date": None})
     plt.close(fig)
-
-
-def register(subparsers) -> None:
-    """Add `train` to the `evabench` command's subparsers."""
-    p = subparsers.add_parser("train", help="train the visuomotor reference policy on demonstration folders")
-    p.add_argument("demos", type=Path, nargs="+", metavar="DEMOS", help="folders written by `evabench demos`")
-    p.add_argument("--out", type=Path, required=True, help="folder for policy.pt and the loss curve")
-    p.add_argument("--init", type=Path, help="start from these weights (e.g. the previous DAgger round's)")
-    p.add_argument("--cameras", default="agentview,wrist")
-    defaults = TrainConfig()
-    for name, value in asdict(defaults).items():
-        if isinstance(value, bool):
-            continue
-        p.add_argument(f"--{name.replace('_', '-')}", type=type(value), default=value)
-    p.add_argument("--successes-only", action="store_true", help="train on successful episodes only")
-    p.set_defaults(handler=cmd_train)
-
-
-def cmd_train(args) -> int:
-    values = {name: getattr(args, name) for name in asdict(TrainConfig()) if name != "include_failures"}
-    config = TrainConfig(**values, include_failures=not args.successes_only)
-    if config.epochs < 1 or config.batch_size < 1 or config.threads < 1 or config.lr <= 0:
-        raise UserError("--epochs, --batch-size and --threads must be at least 1, --lr positive")
-    from evabench.demos import parse_cameras
-
-    cameras = parse_cameras(args.cameras)
-    weights = train(args.demos, args.out, config, cameras=cameras, init=args.init)
-    print(f"wrote {weights} (sha256 {file_digest([weights])})")
-    return 0

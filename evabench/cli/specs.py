@@ -1,0 +1,157 @@
+"""`evabench validate`, `ls` and `preview`: the specs, what they hold, and what a variation looks like."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from evabench.cli.common import MAX_ERROR_LINE, use_backend_of
+from evabench.errors import SpecError, UserError, clip
+
+STANDARD_SPEC = Path("benchmark_specs/eva-libero-v1.yaml")
+
+
+def register(sub) -> None:
+    p = sub.add_parser("validate", help="check benchmark specs")
+    p.add_argument("specs", nargs="+", type=Path, metavar="SPEC")
+    p.set_defaults(handler=cmd_validate)
+
+    p = sub.add_parser("ls", help="list suites, tasks and variations (with a spec's bounds)")
+    p.add_argument("spec", nargs="?", type=Path, metavar="SPEC", help=f"default: {STANDARD_SPEC}")
+    p.add_argument("--suite", help="only this suite")
+    p.set_defaults(handler=cmd_ls)
+
+    p = sub.add_parser("preview", help="render what the policy would see under a variation")
+    p.add_argument("spec", type=Path, metavar="SPEC")
+    p.add_argument("--suite", required=True)
+    p.add_argument("--task", type=int, default=0)
+    p.add_argument("--init", type=int, default=0, help="init-state index")
+    p.add_argument("--variation", help="rotation, illumination or patch (default: clean)")
+    p.add_argument("--params", help="physical values, e.g. x=0.1,y=0.2,sigma=0.15,intensity=1.5")
+    p.add_argument("--random", type=int, metavar="K", help="K parameter vectors from the spec's bounds and seed")
+    p.add_argument("--camera", default="agentview", help="agentview (default) or wrist")
+    p.add_argument("--size", type=int, default=256, help="image height and width (default 256)")
+    p.add_argument("--out", type=Path, required=True, help="PNG to write")
+    p.set_defaults(handler=cmd_preview)
+
+
+def cmd_validate(args: argparse.Namespace) -> int:
+    from evabench.spec import load_spec
+
+    failed = 0
+    for path in args.specs:
+        try:
+            spec = load_spec(path)
+        except SpecError as exc:
+            failed += 1
+            for line in exc.lines():
+                print(f"error: {clip(line, MAX_ERROR_LINE)}", file=sys.stderr)
+            continue
+        n_tasks = sum(len(s.tasks) for s in spec.suites)
+        print(
+            f"ok: {path}: {spec.name} v{spec.version}, {len(spec.suites)} suite(s), {n_tasks} task(s), "
+            f"variations {', '.join(spec.variations) or 'none (clean only)'}, hash {spec.hash[:12]}"
+        )
+    return 2 if failed else 0
+
+
+def cmd_ls(args: argparse.Namespace) -> int:
+    from evabench import suites
+    from evabench.spec import load_spec
+    from evabench.variations import PARAMETERS
+
+    spec_path = args.spec or (STANDARD_SPEC if STANDARD_SPEC.is_file() else None)
+    spec = load_spec(spec_path) if spec_path else None
+    names = [s.name for s in spec.suites] if spec else list(suites.KNOWN_SUITES)
+    if args.suite:
+        suites.require_known(args.suite)
+        names = [args.suite]
+    if spec:
+        print(f"spec {spec.name} v{spec.version} ({spec_path}), hash {spec.hash[:12]}\n")
+    print("SUITES")
+    for name in names:
+        chosen = spec.suite(name) if spec and name in [s.name for s in spec.suites] else None
+        steps = chosen.max_steps if chosen else suites.DEFAULT_MAX_STEPS[name]
+        tasks = suites.suite_tasks(name)
+        inits = f", init states {_ranges(chosen.init_states)}" if chosen else ""
+        print(f"  {name}: {len(tasks)} tasks, step limit {steps}{inits}")
+        for t in tasks:
+            if chosen and t.index not in chosen.tasks:
+                continue
+            target = t.target_object or "(no movable object: rotation does not apply)"
+            print(f"    {t.index:2d}  {t.instruction}  [rotates: {target}]")
+    print("\nVARIATIONS")
+    for kind, params in PARAMETERS.items():
+        settings = spec.variations.get(kind) if spec else None
+        extra = ""
+        if settings is not None:
+            options = {k: v for k, v in vars(settings).items() if k not in ("params", "kind", "image")}
+            extra = "  (" + ", ".join(f"{k}={v}" for k, v in options.items()) + ")"
+        print(f"  {kind}{extra}")
+        bounds = {b.name: b for b in settings.params} if settings else {}
+        for name, unit in params:
+            b = bounds.get(name)
+            where = f"[{b.low:g}, {b.high:g}]" if b else "(bounds set by a spec)"
+            print(f"    {name:10s} {where:>16s} {unit}")
+    return 0
+
+
+def _ranges(indices: tuple[int, ...]) -> str:
+    if indices == tuple(range(indices[0], indices[0] + len(indices))):
+        return f"{indices[0]}-{indices[-1]}" if len(indices) > 1 else str(indices[0])
+    return ",".join(map(str, indices))
+
+
+def cmd_preview(args: argparse.Namespace) -> int:
+    from evabench.preview import contact_sheet, preview_frames, random_params
+    from evabench.render import Camera
+    from evabench.spec import load_spec
+    from evabench.variations import make_variation
+
+    use_backend_of(args.spec)
+    spec = load_spec(args.spec)
+    if args.suite not in [s.name for s in spec.suites]:
+        raise UserError(
+            f"suite '{args.suite}' is not in {args.spec.name} (it has {', '.join(s.name for s in spec.suites)})"
+        )
+    suite = spec.suite(args.suite)
+    if args.task not in suite.tasks:
+        raise UserError(f"task {args.task} is not in {args.spec.name}'s {args.suite} (tasks {_ranges(suite.tasks)})")
+    if args.camera not in ("agentview", "wrist"):
+        raise UserError(f"unknown camera '{args.camera}' (choose agentview or wrist)")
+    if args.size < 16 or args.size > 1024:
+        raise UserError(f"--size must be between 16 and 1024 (got {args.size})")
+    if args.variation and args.variation not in spec.variations:
+        raise UserError(
+            f"variation '{args.variation}' is not in {args.spec.name} (it has {', '.join(spec.variations)})"
+        )
+    if (args.params or args.random) and not args.variation:
+        raise UserError("--params and --random need --variation")
+    if args.params and args.random:
+        raise UserError("give either --params or --random, not both")
+    if args.variation and not (args.params or args.random):
+        raise UserError(f"--variation {args.variation} needs --params or --random K")
+    if args.random is not None and not 1 <= args.random <= 64:
+        raise UserError(f"--random must be between 1 and 64 (got {args.random})")
+
+    params = []
+    if args.params:
+        params = [make_variation(spec.variations[args.variation]).space.parse(args.params)]
+    elif args.random:
+        params = random_params(spec, args.suite, args.task, args.variation, args.random)
+    camera = Camera(args.camera, args.size, args.size)
+    frames = preview_frames(spec, args.suite, args.task, args.init, args.variation, params, camera)
+    image = contact_sheet(frames) if args.random else _single(frames[0])
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    image.save(args.out)
+    for frame in frames:
+        print(f"{frame.label}  {frame.applied}" if frame.applied else frame.label)
+    print(f"wrote {args.out}")
+    return 0
+
+
+def _single(frame) -> object:
+    from PIL import Image
+
+    return Image.fromarray(frame.image)
