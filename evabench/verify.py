@@ -35,12 +35,12 @@ import numpy as np
 
 from evabench import records as rec
 from evabench.errors import UserError
+from evabench.numerics import class_differences, cpu_model, platform_class
 from evabench.replay import Replayed, first_mismatch, replay_records
 from evabench.resume import other_cpus
 from evabench.run import PLAN_TOLERANCE
 from evabench.runfolder import check_manifest, load_run, manifest_path
 from evabench.seeding import derive_rng
-from evabench.summary import cpu_model
 
 STOCHASTIC_AGREEMENT = 0.8
 """Share of sampled episodes whose outcome must agree for a stochastic policy."""
@@ -187,9 +187,13 @@ def version_warnings(summary) -> list[str]:
             out.append(f"GL {key}: recorded '{listed}', now '{now}' (images may differ bit for bit)")
     recorded_cpu = other_cpu(summary)
     if recorded_cpu:
+        here = platform_class()
+        why = "; ".join(dict.fromkeys(d for s in _recorded(summary) if s.get("machine", {}).get("cpu") != cpu_model()
+                                      for d in class_differences(s.get("machine", {}).get("class"), here)))  # fmt: skip
         out.append(
-            f"CPU: recorded on '{recorded_cpu}', verifying on '{cpu_model()}' (llvmpipe and torch compute differently "
-            "on another CPU model: actions may differ in their last digits, so only outcomes are compared)"
+            f"CPU: recorded on '{recorded_cpu}', verifying on '{cpu_model()}' (another platform class: {why}; "
+            "OpenBLAS, llvmpipe and torch pick other kernels there, so the last digits differ, physics included, "
+            "and only outcomes are compared)"
         )
     if any(s.get("unrecorded") for s in summary["provenance"].get("sessions", [])):
         out.append("the run was resumed from episodes whose machine nobody recorded (made before sessions.jsonl)")

@@ -236,3 +236,23 @@ def test_a_run_recorded_on_another_cpu_model_is_named_and_compared_by_outcome(fi
     # On another CPU model an outcome that changed still fails, as it does for a stochastic policy.
     changed = dict(elsewhere.rows[0], same=dict(elsewhere.rows[0]["same"], success=False), agree=False)
     assert not VerifyReport(rows=[changed] + elsewhere.rows[1:], recorded_cpu="Some Other CPU Model").ok
+
+
+def test_a_run_records_its_platform_class_and_verify_names_how_another_differs(finished, copy):
+    from evabench.numerics import platform_class
+
+    summary = json.loads((finished / "summary.json").read_text())
+    here = platform_class()
+    recorded = summary["provenance"]["machine"]["class"]
+    assert recorded["cpu"] == here["cpu"] and recorded["cpu"]["vendor"] and recorded["openblas"] == here["openblas"]
+    assert set(recorded) == {"cpu", "pins", "openblas", "torch", "gpu"}
+
+    summary["provenance"]["machine"]["cpu"] = "Some Intel CPU [avx2 fma avx512f]"
+    summary["provenance"]["machine"]["class"] = dict(
+        recorded, cpu={"vendor": "GenuineIntel", "model": "Some Intel CPU", "features": ["avx2", "fma", "avx512f"]},
+        openblas="SkylakeX",
+    )  # fmt: skip
+    (copy / "summary.json").write_text(json.dumps(summary))
+    [warning] = [w for w in verify_run(copy, 0).warnings if w.startswith("CPU")]
+    assert "another platform class: CPU {'vendor': 'GenuineIntel'" in warning
+    assert f"OpenBLAS kernels SkylakeX recorded, {here['openblas']} here" in warning
