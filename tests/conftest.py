@@ -1,20 +1,12 @@
 from __future__ import annotations
 
 import shutil
-import signal
-import subprocess
-import time
-from pathlib import Path
 
 import pytest
 import yaml
 
 import evabench  # noqa: F401  (chooses MuJoCo's GL backend before any test imports mujoco)
-
-REPO = Path(__file__).resolve().parents[1]
-SPECS = REPO / "benchmark_specs"
-SMOKE = SPECS / "smoke.yaml"
-STANDARD = SPECS / "eva-libero-v1.yaml"
+from tests.helpers import SMOKE, SPECS
 
 
 @pytest.fixture(scope="session")
@@ -57,23 +49,3 @@ def spatial_scene(smoke_spec, cameras):
     )
     yield scene
     scene.close()
-
-
-def freeze(proc: subprocess.Popen) -> None:
-    """SIGSTOP a server process and wait until it is stopped (the signal is delivered asynchronously)."""
-    proc.send_signal(signal.SIGSTOP)
-    deadline = time.monotonic() + 10
-    while time.monotonic() < deadline:
-        with open(f"/proc/{proc.pid}/stat") as stat:
-            if stat.read().rsplit(")", 1)[1].split()[0] in ("T", "t"):
-                return
-        time.sleep(0.01)
-    pytest.fail("the server did not stop")
-
-
-def kill(proc: subprocess.Popen) -> None:
-    """Kill a server process, frozen or not, and reap it."""
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGCONT)
-        proc.kill()
-    proc.wait(10)

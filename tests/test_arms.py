@@ -14,8 +14,7 @@ from evabench.run import run_benchmark
 from evabench.search import make_optimizer
 from evabench.spec import OptimizerSettings, load_spec
 from evabench.summary import _first_failure
-from tests.conftest import REPO
-from tests.test_run import GOOD, comparable
+from tests.helpers import GOOD, REPO, comparable
 
 ARMS = REPO / "tests" / "specs" / "arms.yaml"
 

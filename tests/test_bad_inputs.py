@@ -24,7 +24,7 @@ import pytest
 import yaml
 
 from evabench.errors import SpecError
-from tests.conftest import REPO, SPECS
+from tests.helpers import REPO, SPECS
 
 SEED = 20261216
 HANG_GUARD = 20

@@ -9,7 +9,7 @@ from evabench.executors import make_executor
 from evabench.run import run_benchmark
 from evabench.submission import load_submission
 from evabench.work import EpisodeJob, Worker, WorkerConfig
-from tests.conftest import REPO
+from tests.helpers import REPO
 
 SPEC = REPO / "tests" / "specs" / "batching.yaml"
 GOOD = REPO / "tests" / "plugins" / "submissions" / "good" / "submission.yaml"

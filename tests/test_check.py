@@ -5,7 +5,7 @@ import pytest
 
 from evabench.check import FAIL, check_policy
 from evabench.submission import load_submission
-from tests.conftest import REPO
+from tests.helpers import REPO
 
 SUBMISSIONS = REPO / "tests" / "plugins" / "submissions"
 

@@ -11,9 +11,8 @@ import yaml
 
 from evabench.leaderboard.results import add_result
 from evabench.run import run_benchmark
-from tests.conftest import REPO
 from tests.forgery import reseal
-from tests.test_run import GOOD, TINY
+from tests.helpers import GOOD, REPO, TINY
 
 pytestmark = pytest.mark.slow
 SCRIPT = REPO / "scripts" / "check_result.sh"

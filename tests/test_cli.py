@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from tests.conftest import REPO, SMOKE
+from tests.helpers import REPO, SMOKE
 
 
 def evabench(*args, env=None):

@@ -17,7 +17,7 @@ import pytest
 
 from evabench.leaderboard.results import check_result, load_specs, result_folders
 from evabench.verify import verify_run
-from tests.conftest import REPO
+from tests.helpers import REPO
 
 LEADERBOARD = REPO / "leaderboard"
 SAMPLE = 3

@@ -8,7 +8,7 @@ import pytest
 
 from evabench.compare import compare_runs
 from evabench.errors import UserError
-from tests.conftest import REPO
+from tests.helpers import REPO
 
 
 def episode(key, actions="a", success=True):

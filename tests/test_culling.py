@@ -16,7 +16,7 @@ from evabench import render
 from evabench.render import Camera, Drawing
 from evabench.scene import LiberoScene
 from evabench.spec import load_spec
-from tests.conftest import SMOKE
+from tests.helpers import SMOKE
 
 SUITES = ("libero_object", "libero_spatial", "libero_goal", "libero_10")
 MIRRORED = ("libero_spatial", "libero_goal")  # task 0 has the flat stove, a reflective box, in view

@@ -22,7 +22,7 @@ from evabench.policies.remote import RemoteConnectionError, RemoteServerError, R
 from evabench.policy import load_policy, task_context
 from evabench.render import Camera, Drawing
 from evabench.scene import LiberoScene, Observation
-from tests.conftest import REPO, freeze, kill
+from tests.helpers import REPO, freeze, kill
 
 EXAMPLE = REPO / "examples" / "http-deploy"
 MINI_SMOKE = REPO / "tests" / "specs" / "mini-smoke.yaml"

@@ -24,7 +24,7 @@ import pytest
 
 from evabench import records as rec
 from evabench.errors import UserError
-from tests.conftest import REPO
+from tests.helpers import REPO
 
 SPECS = REPO / "tests" / "specs" / "feasibility"
 FEASIBLE = SPECS / "feasible.yaml"

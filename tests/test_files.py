@@ -14,9 +14,8 @@ from evabench import records as rec
 from evabench.errors import UserError
 from evabench.files import lock_folder
 from evabench.run import run_benchmark
-from tests.conftest import REPO
+from tests.helpers import GOOD, REPO, TINY
 from tests.test_resume import lines, start_run
-from tests.test_run import GOOD, TINY
 
 IN_USE = r"is in use by another evabench process \(PID (\d+)\)"
 

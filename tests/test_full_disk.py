@@ -13,8 +13,8 @@ import subprocess
 import pytest
 
 from evabench.run import run_benchmark
+from tests.helpers import GOOD, TINY, comparable
 from tests.test_files import add_result, cli, tree
-from tests.test_run import GOOD, TINY, comparable
 
 PAGE = 4096
 ROOM = "No space left on device; the episodes recorded so far are intact, continue with --resume once there is room"

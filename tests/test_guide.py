@@ -9,7 +9,7 @@ import sys
 import pytest
 import yaml
 
-from tests.conftest import REPO
+from tests.helpers import REPO
 from tests.test_remote import Server
 
 GUIDE = REPO / "docs" / "submit-your-policy.md"

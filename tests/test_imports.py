@@ -4,7 +4,7 @@ inside functions and TYPE_CHECKING blocks included), has no cycle, and the comma
 import ast
 from pathlib import Path
 
-from tests.conftest import REPO
+from tests.helpers import REPO
 
 PACKAGE = REPO / "evabench"
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from evabench.policy import PolicyInterface, PolicyLoadError, as_action_chunk, load_policy
-from tests.conftest import REPO
+from tests.helpers import REPO
 
 PLUGINS = REPO / "tests" / "plugins"
 

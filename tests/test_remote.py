@@ -29,7 +29,7 @@ from evabench.render import Camera, Drawing
 from evabench.scene import LiberoScene, Observation
 from evabench.serve import PolicyServer, as_image, proprio_from_state
 from evabench.submission import load_submission
-from tests.conftest import REPO, freeze, kill
+from tests.helpers import REPO, freeze, kill
 
 TOY = REPO / "tests" / "plugins" / "toy_camera"
 GOOD = REPO / "tests" / "plugins" / "submissions" / "good"

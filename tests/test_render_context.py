@@ -21,7 +21,7 @@ from evabench.render import SHADOW_MAP_SIZE, Camera
 from evabench.render_context import used_textures
 from evabench.scene import LiberoScene
 from evabench.spec import load_spec
-from tests.conftest import SMOKE
+from tests.helpers import SMOKE
 
 CAMERAS = (Camera("agentview", 128, 128), Camera("wrist", 96, 96))
 STATES = (("clean", None), ("illumination", (0.05, -0.1, 0.15, 1.5)), ("patch", (0.05, 0.1)))

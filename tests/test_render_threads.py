@@ -10,7 +10,7 @@ import sys
 import pytest
 
 from evabench.work import share_the_cpus
-from tests.conftest import REPO
+from tests.helpers import REPO
 
 FRAME_HASHES = r"""
 import hashlib, json, os

@@ -13,9 +13,8 @@ from evabench import records as rec
 from evabench.replay import recorded_actions, replay_records
 from evabench.run import run_benchmark
 from evabench.verify import verify_run
-from tests.conftest import REPO
 from tests.forgery import reseal
-from tests.test_run import GOOD, TINY
+from tests.helpers import GOOD, REPO, TINY
 
 pytestmark = pytest.mark.slow
 

@@ -4,7 +4,7 @@ import pytest
 
 from evabench.run import run_benchmark
 from evabench.verify import verify_run
-from tests.conftest import REPO, SMOKE
+from tests.helpers import REPO, SMOKE
 
 ORACLE = REPO / "submissions" / "oracle"
 

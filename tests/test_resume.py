@@ -15,8 +15,7 @@ import pytest
 from evabench import records as rec
 from evabench.errors import UserError
 from evabench.run import run_benchmark
-from tests.conftest import REPO
-from tests.test_run import GOOD, TINY, comparable
+from tests.helpers import GOOD, REPO, TINY, comparable
 
 
 def start_run(out, *extra):

@@ -10,7 +10,7 @@ from evabench.executors.routing import Seat, TaskQueue, hand_out
 from evabench.run import Campaign
 from evabench.spec import load_spec
 from evabench.work import WorkerConfig, WorkerState
-from tests.test_run import GOOD, REPO
+from tests.helpers import GOOD, REPO
 
 TASKS = REPO / "tests" / "specs" / "tasks.yaml"  # three tasks
 

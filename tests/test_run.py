@@ -10,16 +10,7 @@ import pytest
 
 from evabench import records as rec
 from evabench.run import run_benchmark
-from tests.conftest import REPO
-
-TINY = REPO / "tests" / "specs" / "tiny.yaml"
-GOOD = REPO / "tests" / "plugins" / "submissions" / "good"
-
-
-def comparable(path):
-    """Records without their timing fields (and the digest that covers them)."""
-    drop = (*rec.TIMING_FIELDS, "digest")
-    return [{k: v for k, v in r.items() if k not in drop} for r in rec.read_records(path)]
+from tests.helpers import GOOD, REPO, TINY, comparable
 
 
 @pytest.fixture(scope="module")

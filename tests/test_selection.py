@@ -9,7 +9,7 @@ from evabench.cli import main
 from evabench.errors import UserError
 from evabench.run import Campaign, Selection
 from evabench.spec import load_spec
-from tests.conftest import REPO
+from tests.helpers import REPO
 
 TINY = REPO / "tests" / "specs" / "tiny.yaml"
 LITE = REPO / "benchmark_specs" / "eva-libero-lite.yaml"

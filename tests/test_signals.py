@@ -11,9 +11,8 @@ import pytest
 
 from evabench import records as rec
 from evabench.run import run_benchmark
-from tests.conftest import REPO
+from tests.helpers import GOOD, REPO, TINY, comparable
 from tests.test_resume import alive, children_of, lines
-from tests.test_run import GOOD, TINY, comparable
 
 ONLY = ["--only", "variation=patch", "--no-frames"]
 

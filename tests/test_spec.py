@@ -7,7 +7,7 @@ import yaml
 
 from evabench.errors import SpecError
 from evabench.spec import load_spec
-from tests.conftest import SMOKE, SPECS, STANDARD
+from tests.helpers import SMOKE, SPECS, STANDARD
 
 
 def problems(path):

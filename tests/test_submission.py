@@ -7,7 +7,7 @@ import yaml
 from evabench.errors import SpecError
 from evabench.policy import PolicyLoadError
 from evabench.submission import load_submission
-from tests.conftest import REPO
+from tests.helpers import REPO
 
 SUBMISSIONS = REPO / "tests" / "plugins" / "submissions"
 

@@ -11,8 +11,7 @@ from evabench import records as rec
 from evabench.errors import UserError
 from evabench.run import run_benchmark
 from evabench.verify import VerifyReport, sample, verify_run
-from tests.conftest import REPO
-from tests.test_run import GOOD, TINY
+from tests.helpers import GOOD, REPO, TINY
 
 
 @pytest.fixture(scope="module")

@@ -33,7 +33,7 @@ from evabench.policy import task_context
 from evabench.render import Camera, Drawing
 from evabench.run import run_benchmark
 from evabench.scene import LiberoScene
-from tests.conftest import REPO, freeze, kill
+from tests.helpers import REPO, freeze, kill
 from tests.plugins.stateful import StatefulPolicy
 from tests.plugins.toy_policies import ToyCameraPolicy
 from tests.test_remote import fake_observation

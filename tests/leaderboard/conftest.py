@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from tests.conftest import REPO
+from tests.helpers import REPO
 
 TINY = REPO / "tests" / "specs" / "tiny.yaml"
 MINI = REPO / "tests" / "specs" / "mini-smoke.yaml"

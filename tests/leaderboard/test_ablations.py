@@ -10,7 +10,7 @@ import shutil
 import pytest
 
 from evabench import records as rec
-from tests.conftest import REPO
+from tests.helpers import REPO
 from tests.leaderboard.conftest import GOOD, SPECS
 
 ARMS = SPECS / "arms.yaml"

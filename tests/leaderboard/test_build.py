@@ -373,7 +373,7 @@ def test_bad_command_line_input_is_a_clear_error(tmp_path):
 
 def test_the_committed_leaderboard_builds_with_every_result_accepted(tmp_path):
     """leaderboard/ as committed: each result passes every check against benchmark_specs/ (none left out)."""
-    from tests.conftest import REPO
+    from tests.helpers import REPO
 
     report = build_site(REPO / "leaderboard", tmp_path / "site", [REPO / "benchmark_specs"])
     assert report.rejected == []

@@ -6,7 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from evabench.leaderboard import build_site
-from tests.conftest import REPO
+from tests.helpers import REPO
 
 SITE = REPO / "site"
 REBUILD = (

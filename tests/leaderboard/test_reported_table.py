@@ -8,7 +8,7 @@ import re
 
 import pytest
 
-from tests.conftest import REPO
+from tests.helpers import REPO
 from tests.leaderboard.conftest import REPORTED
 
 SCRIPT = REPO / "scripts" / "reported_from_csv.py"

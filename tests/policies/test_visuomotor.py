@@ -171,7 +171,7 @@ def test_the_committed_policy_solves_an_unseen_clean_episode():
     from evabench.policy import task_context
     from evabench.scene import LiberoScene
     from evabench.submission import load_submission
-    from tests.conftest import REPO
+    from tests.helpers import REPO
 
     submission = load_submission(REPO / "submissions" / "visuomotor")
     assert not submission.privileged and {c.name for c in submission.cameras} == {"agentview", "wrist"}

@@ -1,0 +1,49 @@
+"""What several test files share: the repository's paths, the tiny spec and the toy submission most tests run,
+records compared without their timings, and stopping server processes. Fixtures stay in conftest.py; a test
+file imports from here, never from conftest or from another test file."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+
+from evabench import records as rec
+
+REPO = Path(__file__).resolve().parents[1]
+SPECS = REPO / "benchmark_specs"
+SMOKE = SPECS / "smoke.yaml"
+STANDARD = SPECS / "eva-libero-v1.yaml"
+TINY = REPO / "tests" / "specs" / "tiny.yaml"
+"""A minimal protocol: one task, two init states, a few six-step episodes per phase."""
+GOOD = REPO / "tests" / "plugins" / "submissions" / "good"
+"""A fast, state-only, deterministic toy submission."""
+
+
+def comparable(path: Path) -> list[dict]:
+    """Records without their timing fields (and the digest that covers them)."""
+    drop = (*rec.TIMING_FIELDS, "digest")
+    return [{k: v for k, v in r.items() if k not in drop} for r in rec.read_records(path)]
+
+
+def freeze(proc: subprocess.Popen) -> None:
+    """SIGSTOP a server process and wait until it is stopped (the signal is delivered asynchronously)."""
+    proc.send_signal(signal.SIGSTOP)
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline:
+        with open(f"/proc/{proc.pid}/stat") as stat:
+            if stat.read().rsplit(")", 1)[1].split()[0] in ("T", "t"):
+                return
+        time.sleep(0.01)
+    pytest.fail("the server did not stop")
+
+
+def kill(proc: subprocess.Popen) -> None:
+    """Kill a server process, frozen or not, and reap it."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGCONT)
+        proc.kill()
+    proc.wait(10)
