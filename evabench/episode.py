@@ -89,6 +89,85 @@ def describe(exc: BaseException) -> str:
     return f"policy raised {type(exc).__name__}: {exc}"
 
 
+@dataclass
+class _Running:
+    """One episode in progress: what it did so far, and the one way a step is taken, alone or batched."""
+
+    scene: LiberoScene
+    task: TaskContext
+    start: EpisodeStart
+    max_steps: int
+    execute_steps: int | None
+    privileged: bool
+    actions: list[np.ndarray] = field(default_factory=list)
+    eef: list[np.ndarray] = field(default_factory=list)
+    states: list[str] = field(default_factory=list)
+    seen: list[str] = field(default_factory=list)
+    seen_at: list[int] = field(default_factory=list)
+    queue: list[np.ndarray] = field(default_factory=list)
+    error: str | None = None
+    success: bool = False
+
+    @classmethod
+    def begin(cls, scene, policy, task, init_index, variation, params, max_steps, wait_steps) -> _Running:
+        """Reset the scene to the episode's start and let it settle (the policy is not reset here)."""
+        start = scene.reset(init_index, variation, params)
+        scene.settle(wait_steps)
+        interface = policy.interface
+        episode = cls(scene, task, start, max_steps, interface.execute_steps, interface.privileged)
+        episode.eef.append(scene.proprio()["eef_pos"])
+        episode.states.append(scene.state_digest())
+        return episode
+
+    @property
+    def done(self) -> bool:
+        return self.error is not None or self.success or len(self.actions) >= self.max_steps
+
+    @property
+    def asking(self) -> bool:
+        """Whether the next step needs the policy's answer (its last chunk is spent)."""
+        return not self.done and not self.queue
+
+    def observe(self):
+        """The observation handed to the policy now, its digest noted."""
+        observation = self.scene.observe(privileged=self.privileged)
+        self.seen.append(rec.observation_digest(observation))
+        self.seen_at.append(len(self.actions))
+        return observation
+
+    def answer(self, reply: Any) -> None:
+        """The policy's reply to the last observation: the part of the chunk that will be executed."""
+        chunk = as_action_chunk(reply)
+        self.queue = list(chunk[: self.execute_steps or len(chunk)])
+
+    def step(self, observer: Callable[[LiberoScene, int], None] | None = None) -> None:
+        action = self.queue.pop(0)
+        self.scene.step(action)
+        self.actions.append(action)
+        self.eef.append(self.scene.proprio()["eef_pos"])
+        self.states.append(self.scene.state_digest())
+        if observer:
+            observer(self.scene, len(self.actions))
+        if self.scene.success():
+            self.success = True
+
+    def result(self, wall_seconds: float, act_calls: int, act_seconds: float) -> EpisodeResult:
+        return EpisodeResult(
+            start=self.start,
+            success=self.success,
+            steps=len(self.actions),
+            actions=np.array(self.actions, dtype=np.float64).reshape(-1, 7),
+            eef=np.array(self.eef),
+            error=self.error,
+            wall_seconds=wall_seconds,
+            act_calls=act_calls,
+            act_seconds=act_seconds,
+            states=self.states,
+            observations=self.seen,
+            observation_steps=self.seen_at,
+        )
+
+
 def run_episode(
     scene: LiberoScene,
     policy: Any,
@@ -107,66 +186,31 @@ def run_episode(
     `observer(scene, step)` is called after the reset (step 0) and after every step, e.g. to film it.
     """
     began = time.perf_counter()
-    interface = policy.interface
-    start = scene.reset(init_index, variation, params)
-    scene.settle(wait_steps)
-    actions: list[np.ndarray] = []
-    eef = [scene.proprio()["eef_pos"]]
-    states = [scene.state_digest()]
-    seen: list[str] = []
-    seen_at: list[int] = []
-    error: str | None = None
-    success = False
+    episode = _Running.begin(scene, policy, task, init_index, variation, params, max_steps, wait_steps)
     calls, act_seconds = 0, 0.0
-    queue: list[np.ndarray] = []
     if observer:
         observer(scene, 0)
     try:
         call_with_timeout(lambda: policy.reset(task), call_timeout)
     except Exception as exc:
-        error = describe(exc)
-    while error is None and len(actions) < max_steps:
-        if not queue:
-            observation = scene.observe(privileged=interface.privileged)
-            seen.append(rec.observation_digest(observation))
-            seen_at.append(len(actions))
+        episode.error = describe(exc)
+    while not episode.done:
+        if episode.asking:
+            observation = episode.observe()
             t0 = time.perf_counter()
             try:
-                chunk = as_action_chunk(call_with_timeout(lambda obs=observation: policy.act(obs), call_timeout))
+                episode.answer(call_with_timeout(lambda obs=observation: policy.act(obs), call_timeout))
             except ValueError as exc:
-                error = f"policy returned a bad action: {exc}"
+                episode.error = f"policy returned a bad action: {exc}"
                 break
             except Exception as exc:
-                error = describe(exc)
+                episode.error = describe(exc)
                 break
             finally:
                 calls += 1
                 act_seconds += time.perf_counter() - t0
-            queue = list(chunk[: interface.execute_steps or len(chunk)])
-        action = queue.pop(0)
-        scene.step(action)
-        actions.append(action)
-        eef.append(scene.proprio()["eef_pos"])
-        states.append(scene.state_digest())
-        if observer:
-            observer(scene, len(actions))
-        if scene.success():
-            success = True
-            break
-    return EpisodeResult(
-        start=start,
-        success=success,
-        steps=len(actions),
-        actions=np.array(actions, dtype=np.float64).reshape(-1, 7),
-        eef=np.array(eef),
-        error=error,
-        wall_seconds=time.perf_counter() - began,
-        act_calls=calls,
-        act_seconds=act_seconds,
-        states=states,
-        observations=seen,
-        observation_steps=seen_at,
-    )
+        episode.step(observer)
+    return episode.result(time.perf_counter() - began, calls, act_seconds)
 
 
 def run_episodes_batched(
@@ -181,90 +225,51 @@ def run_episodes_batched(
     """Run several episodes in lockstep, one `act_batch(observations, tasks)` call per step for all that need an action.
 
     Each episode has its own scene, and its task the slot of its place in `episodes`; `reset` is called
-    for each before the first call. Every step follows `run_episode` exactly, so a policy that keeps
-    each episode's state by its slot, and whose `act_batch` agrees with `act`, gives the same results.
-    A failing batched call ends every episode it was serving as an error. Raises UserError for a policy
-    whose act_batch takes no tasks (it would act with one episode's state in all).
+    for each before the first call. Every step is `run_episode`'s (the same `_Running` steps both), so a
+    policy that keeps each episode's state by its slot, and whose `act_batch` agrees with `act`, gives the
+    same results. A failing batched call ends every episode it was serving as an error. Raises UserError
+    for a policy whose act_batch takes no tasks (it would act with one episode's state in all).
     """
     if not act_batch_takes_tasks(policy):
         raise UserError(OLD_ACT_BATCH)
     began = time.perf_counter()
-    interface = policy.interface
-    states = []
+    running: list[_Running] = []
     waits = wait_steps or [0] * len(scenes)
-    for slot, (scene, (task, init, variation, params), wait) in enumerate(zip(scenes, episodes, waits, strict=True)):
-        start = scene.reset(init, variation, params)
-        scene.settle(wait)
+    for slot, (scene, (task, init, variation, params), limit, wait) in enumerate(
+        zip(scenes, episodes, max_steps, waits, strict=True)
+    ):
         task = dataclasses.replace(task, slot=slot)
-        states.append({"scene": scene, "task": task, "start": start, "actions": [], "eef": [scene.proprio()["eef_pos"]],
-                       "states": [scene.state_digest()], "seen": [], "seen_at": [], "queue": [], "error": None,
-                       "success": False, "done": False})  # fmt: skip
+        episode = _Running.begin(scene, policy, task, init, variation, params, limit, wait)
+        running.append(episode)
         try:
             call_with_timeout(lambda t=task: policy.reset(t), call_timeout)
         except Exception as exc:
-            states[-1].update(error=describe(exc), done=True)
+            episode.error = describe(exc)
     calls, act_seconds = 0, 0.0
-    for state, limit in zip(states, max_steps, strict=True):
-        state["limit"] = limit
-        if limit == 0:
-            state["done"] = True
-    while True:
-        active = [s for s in states if not s["done"]]
-        if not active:
-            break
-        asking = [s for s in active if not s["queue"]]
+    while active := [e for e in running if not e.done]:
+        asking = [e for e in active if e.asking]
         if asking:
-            observations = [s["scene"].observe(privileged=interface.privileged) for s in asking]
-            for s, observation in zip(asking, observations, strict=True):
-                s["seen"].append(rec.observation_digest(observation))
-                s["seen_at"].append(len(s["actions"]))
-            tasks = [s["task"] for s in asking]
+            observations = [e.observe() for e in asking]
+            tasks = [e.task for e in asking]
             t0 = time.perf_counter()
             try:
                 replies = call_with_timeout(lambda obs=observations, ts=tasks: policy.act_batch(obs, ts), call_timeout)
                 if len(replies) != len(asking):
                     raise ValueError(f"act_batch returned {len(replies)} actions for {len(asking)} observations")
                 chunks = [as_action_chunk(r) for r in replies]
+                for e, chunk in zip(asking, chunks, strict=True):
+                    e.answer(chunk)
             except ValueError as exc:
-                for s in asking:
-                    s.update(error=f"policy returned a bad action: {exc}", done=True)
-                chunks = []
+                for e in asking:
+                    e.error = f"policy returned a bad action: {exc}"
             except Exception as exc:
-                for s in asking:
-                    s.update(error=describe(exc), done=True)
-                chunks = []
+                for e in asking:
+                    e.error = describe(exc)
             finally:
                 calls += 1
                 act_seconds += time.perf_counter() - t0
-            for s, chunk in zip(asking, chunks, strict=False):
-                s["queue"] = list(chunk[: interface.execute_steps or len(chunk)])
-        for s in active:
-            if s["done"]:
-                continue
-            action = s["queue"].pop(0)
-            s["scene"].step(action)
-            s["actions"].append(action)
-            s["eef"].append(s["scene"].proprio()["eef_pos"])
-            s["states"].append(s["scene"].state_digest())
-            if s["scene"].success():
-                s.update(success=True, done=True)
-            elif len(s["actions"]) >= s["limit"]:
-                s["done"] = True
+        for e in active:
+            if not e.done:
+                e.step()
     wall = time.perf_counter() - began
-    return [
-        EpisodeResult(
-            start=s["start"],
-            success=s["success"],
-            steps=len(s["actions"]),
-            actions=np.array(s["actions"], dtype=np.float64).reshape(-1, 7),
-            eef=np.array(s["eef"]),
-            error=s["error"],
-            wall_seconds=wall / len(states),
-            act_calls=calls,
-            act_seconds=act_seconds / len(states),
-            states=s["states"],
-            observations=s["seen"],
-            observation_steps=s["seen_at"],
-        )  # fmt: skip
-        for s in states
-    ]
+    return [e.result(wall / len(running), calls, act_seconds / len(running)) for e in running]
