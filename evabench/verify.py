@@ -256,6 +256,17 @@ def replay_findings(rows: list[Replayed], same_platform: bool) -> tuple[list[str
     return problems, differences
 
 
+def timed_out(record_or_error: dict[str, Any] | str | None) -> bool:
+    """Whether an episode ended because a policy call ran past its timeout (episode.describe's wording)."""
+    error = record_or_error.get("error") if isinstance(record_or_error, dict) else record_or_error
+    return bool(error) and error.startswith("policy timed out")
+
+
+def died_with_workers(records: list[dict[str, Any]]) -> bool:
+    """Whether every episode is one that no worker could run (each that tried died): a result of nothing."""
+    return bool(records) and all(r["steps"] == 0 and "worker process died" in (r["error"] or "") for r in records)
+
+
 def why_differs(record: dict[str, Any], again, replay: Replayed | None) -> str | None:
     """Where a policy re-run first left its record: the physics, the policy's inputs (the renderer), or its
     actions on identical inputs (its numerics); None where the record keeps no digests to tell."""
@@ -304,6 +315,11 @@ def verify_run(
     spec = load_spec(spec_path)
     submission = load_submission(submission_path)
     report.problems += check_integrity(run, spec, submission, summary, manifest, records)
+    if died_with_workers(records):
+        report.problems.append(
+            f"episodes.jsonl: all {len(records)} episodes died with their worker processes: nothing ran, so there "
+            "is nothing to verify (the policy probably cannot start: run check-policy)"
+        )
     report.warnings = version_warnings(summary)
     report.recorded_cpu = other_cpu(summary)
     if report.problems:
@@ -343,6 +359,10 @@ def verify_run(
             }
             agree = same["success"] if outcome_only else all(same.values())
             why = why_differs(record, outcome, by_key.get(record["key"])) if not all(same.values()) else None
+            if timed_out(record) and not timed_out(outcome.error):
+                # A call that ran past its timeout on a loaded machine need not do so again: the episode is
+                # reported as it ran now, and is not held against the result (replay checks what it recorded).
+                agree, why = True, f"timed out when recorded ({record['error']}), not when re-run"
             report.rows.append({"key": record["key"], "recorded": record, "again": again, "same": same, "agree": agree,
                                 "why": why})  # fmt: skip
     finally:

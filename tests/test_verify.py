@@ -255,3 +255,45 @@ def test_a_run_records_its_platform_class_and_verify_names_how_another_differs(f
     [warning] = [w for w in verify_run(copy, 0).warnings if w.startswith("CPU")]
     assert "another platform class: CPU {'vendor': 'GenuineIntel'" in warning
     assert f"OpenBLAS kernels SkylakeX recorded, {here['openblas']} here" in warning
+
+
+def submission_of(tmp_path, entry, kwargs, call_timeout=None):
+    folder = tmp_path / "sub"
+    folder.mkdir()
+    text = (GOOD / "submission.yaml").read_text().replace("tests.plugins.faulty:GoodPolicy", entry)
+    text = text.replace("kwargs: {gain: 4.0}", f"kwargs: {kwargs}").replace("name: good", "name: sub")
+    if call_timeout is not None:
+        text = text.replace("call_timeout: 10", f"call_timeout: {call_timeout}")
+    (folder / "submission.yaml").write_text(text)
+    return folder
+
+
+def test_an_episode_that_timed_out_once_is_reported_not_held_against_the_result(tmp_path):
+    marker = tmp_path / "slow-once"
+    sub = submission_of(tmp_path, "tests.plugins.faulty:OnceSlowPolicy", f"{{marker: '{marker}'}}", call_timeout=1)
+    run = tmp_path / "run"
+    run_benchmark(TINY, sub, run, only="variation=patch", frames=False)
+    records = list(rec.read_records(run / "episodes.jsonl"))
+    [slow] = [r for r in records if r["error"]]
+    assert slow["error"].startswith("policy timed out") and slow["steps"] == 0
+    report = verify_run(run, len(records), replay=True, workers=1)
+    assert report.ok, (report.problems, [r["why"] for r in report.rows if not r["agree"]])
+    [row] = [r for r in report.rows if r["key"] == slow["key"]]
+    assert row["agree"] and row["why"].startswith("timed out when recorded (policy timed out")
+    assert row["again"]["steps"] == 6  # it ran whole this time
+
+
+@pytest.mark.slow
+def test_a_result_whose_episodes_all_died_with_their_workers_is_not_verified(tmp_path, spec_writer):
+    def clean_only(raw):
+        raw["variations"] = {}
+
+    spec = spec_writer(clean_only, name="clean-only.yaml")
+    run = tmp_path / "run"
+    run_benchmark(spec, submission_of(tmp_path, "tests.plugins.faulty:KillingPolicy", "{}"), run, workers=2,
+                  frames=False)  # fmt: skip
+    records = list(rec.read_records(run / "episodes.jsonl"))
+    assert records and all("worker process died" in r["error"] for r in records)
+    report = verify_run(run, 0)
+    assert not report.ok
+    assert f"episodes.jsonl: all {len(records)} episodes died with their worker processes" in report.problems[-1]

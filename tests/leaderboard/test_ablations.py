@@ -188,7 +188,7 @@ def test_an_unlabelled_result_has_no_feasible_column(built):
 def test_a_reported_ablation_file_that_cannot_be_used_is_left_out_by_name(tmp_path, capsys):
     import argparse
 
-    from evabench.leaderboard import cmd_leaderboard
+    from evabench.cli.results import cmd_leaderboard
     from evabench.leaderboard.ablations import load_paper_ablations
 
     folder = tmp_path / "leaderboard" / "reported" / "ablations"

@@ -352,7 +352,7 @@ def test_the_mcnemar_p_value_is_the_exact_binomial_test():
 def test_the_build_prints_the_comparison_as_counted_from_the_records(runs, built, tmp_path, capsys):
     import argparse
 
-    from evabench.leaderboard import cmd_leaderboard
+    from evabench.cli.results import cmd_leaderboard
 
     results = board(runs, tmp_path / "leaderboard", ["base", "tuned"])
     assert cmd_leaderboard(argparse.Namespace(results=results, out=tmp_path / "site", specs=[FOLDER, SPECS],

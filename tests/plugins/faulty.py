@@ -196,3 +196,20 @@ class FlakyOraclePolicy:
         if Path(self.fault).exists():
             raise RuntimeError("a passing fault")
         return self.oracle.act(observation)
+
+
+class OnceSlowPolicy(GoodPolicy):
+    """Runs past its call timeout once, the first time it acts where `marker` does not exist yet (a loaded
+    machine's slow moment); acts at once from then on."""
+
+    def __init__(self, marker: str, seconds: float = 3.0):
+        super().__init__(gain=4.0)
+        self.marker, self.seconds = marker, seconds
+
+    def act(self, observation):
+        from pathlib import Path
+
+        if not Path(self.marker).exists():
+            Path(self.marker).write_text("slow once")
+            time.sleep(self.seconds)
+        return super().act(observation)
