@@ -8,6 +8,7 @@ or another task's work that a worker's scenes do (frames.FilmJob).
 
 from __future__ import annotations
 
+import contextlib
 import os
 import sys
 import threading
@@ -218,6 +219,50 @@ class Worker:
             scene.close()
         self.scenes.clear()
         close_policy(self.policy, self.submission.name)
+
+
+class WorkerNotStarted(Exception):
+    """A job handed to a worker whose policy did not load: the run stops with the load's one line."""
+
+
+def start_worker(config: WorkerConfig) -> tuple[Worker | None, str | None]:
+    """A worker for a worker process or actor, or the one line that says why its policy did not start.
+
+    The line is the one the main process prints for the same fault with one worker (the policy's load error),
+    so a policy that cannot load stops a run the same way whatever the executor and worker count.
+    """
+    try:
+        return Worker(config), None
+    except Exception as exc:  # a policy that does not load: a PolicyLoadError, already one line
+        from evabench.errors import UserError
+
+        return None, str(exc) if isinstance(exc, UserError) else f"the worker could not start: {last_line(exc)}"
+    except SystemExit as exc:  # a plugin module that calls sys.exit() on import
+        return None, f"the worker could not start: the policy's code called sys.exit({exc.code!r})"
+
+
+LOADING_NOTICE_AFTER = 10.0
+"""Seconds a policy may take to load before the run says that it is loading."""
+
+
+@contextlib.contextmanager
+def loading_notice(config: WorkerConfig, stream=None):
+    """Within the block the policy loads: past LOADING_NOTICE_AFTER seconds, 'loading policy NAME ...' once."""
+    from evabench.submission import load_submission
+
+    name = load_submission(config.submission_path).name
+    stream = sys.stderr if stream is None else stream
+
+    def say():
+        print(f"loading policy '{name}' ...", file=stream, flush=True)
+
+    timer = threading.Timer(LOADING_NOTICE_AFTER, say)
+    timer.daemon = True
+    timer.start()
+    try:
+        yield
+    finally:
+        timer.cancel()
 
 
 POLICY_CLOSE_TIMEOUT = 30.0

@@ -145,7 +145,7 @@ def test_two_worker_processes_give_the_same_episodes_and_frames(tiny_run, tmp_pa
 
 
 @pytest.mark.slow
-def test_a_dying_worker_is_replaced_and_nothing_is_recorded_twice(tmp_path):
+def test_a_dying_worker_is_replaced_and_nothing_is_recorded_twice(tmp_path, capfd):
     sub = tmp_path / "dying"
     sub.mkdir()
     text = (GOOD / "submission.yaml").read_text().replace("name: good", "name: dying")
@@ -157,6 +157,10 @@ def test_a_dying_worker_is_replaced_and_nothing_is_recorded_twice(tmp_path):
     assert len(keys) == len(set(keys)) == 2 + 2 + 6 + 2 + 4 + 4
     assert (tmp_path / "marker").exists()
     assert not any(r["error"] for r in rec.read_records(tmp_path / "run" / "episodes.jsonl"))
+    err = capfd.readouterr().err
+    [said] = [line for line in err.splitlines() if line.startswith("warning:")]  # the one line, no traceback
+    assert " exited (status 3) running " in said and said.endswith("; a fresh one takes its place and runs it again")
+    assert "Traceback" not in err
 
 
 def test_cli_run_prints_the_table(tmp_path):

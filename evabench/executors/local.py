@@ -2,29 +2,46 @@
 
 Each worker is handed its jobs one at a time, by task (executors/routing.py),
 so its scenes are rarely rebuilt. A worker process that dies (killed, out of
-memory, a crash in native code) is replaced and its unfinished job is run once
-more; a job that kills its worker twice is recorded as an error.
+memory, a crash in native code), busy or idle, is replaced, its unfinished job
+(if any) is run once more, and stderr says so in one line; a job that kills its
+worker twice is recorded as an error. The workers load the policy before any
+episode: one that does not load stops the run with its one line.
 """
 
 from __future__ import annotations
 
 import contextlib
 import multiprocessing
+import signal
+import sys
 from collections import deque
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
+from evabench.errors import UserError
 from evabench.executors.routing import Seat, TaskQueue, hand_out
 from evabench.signals import sigint_ignored_by_children
-from evabench.work import POLICY_CLOSE_TIMEOUT, EpisodeJob, Job, Worker, WorkerConfig, WorkerState, share_the_cpus
+from evabench.work import (
+    POLICY_CLOSE_TIMEOUT,
+    EpisodeJob,
+    Job,
+    Worker,
+    WorkerConfig,
+    WorkerNotStarted,
+    WorkerState,
+    loading_notice,
+    share_the_cpus,
+    start_worker,
+)
 
 MAX_ATTEMPTS = 2
 
 
 class InlineExecutor:
     def __init__(self, config: WorkerConfig):
-        self.worker = Worker(config)
+        with loading_notice(config):
+            self.worker = Worker(config)
         self.queue = TaskQueue()
 
     def submit(self, job: Job) -> None:
@@ -51,7 +68,6 @@ class BatchedExecutor(InlineExecutor):
 
     def __init__(self, config: WorkerConfig, max_batch: int = 16):
         super().__init__(config)
-        from evabench.errors import UserError
         from evabench.policy import OLD_ACT_BATCH, act_batch_takes_tasks
 
         name = self.worker.submission.name
@@ -80,13 +96,21 @@ class BatchedExecutor(InlineExecutor):
 
 
 _WORKER: Worker | None = None
+_START_ERROR: str | None = None
+"""Why this worker process's policy did not load (None: it did)."""
 
 
 def _init_worker(config: WorkerConfig, workers: int) -> None:
-    global _WORKER
+    """Never raises: a failing initializer would break the pool, and each job would kill a worker in turn."""
+    global _WORKER, _START_ERROR
     _exit_with_parent()
     share_the_cpus(workers)
-    _WORKER = Worker(config)
+    _WORKER, _START_ERROR = start_worker(config)
+
+
+def _started() -> str | None:
+    """Why the policy did not load in this worker (None: it did)."""
+    return _START_ERROR
 
 
 def _exit_with_parent() -> None:
@@ -106,11 +130,14 @@ def _exit_with_parent() -> None:
 
 
 def _run(job: Job) -> tuple[Any, WorkerState]:
+    if _WORKER is None:
+        raise WorkerNotStarted(_START_ERROR)
     return job.run_on(_WORKER), _WORKER.state()
 
 
 def _close_worker() -> None:
-    _WORKER.close()
+    if _WORKER is not None:
+        _WORKER.close()
 
 
 CLOSE_TIMEOUT = POLICY_CLOSE_TIMEOUT + 30.0
@@ -133,7 +160,8 @@ class _WorkerContext(multiprocessing.context.SpawnContext):
 
 
 class _Lane(Seat):
-    """One worker process: a pool of one, so that each job goes to the worker chosen for it."""
+    """One worker process: a pool of one, so that each job goes to the worker chosen for it. Its process starts
+    at once and loads the policy (`started` says whether it did)."""
 
     def __init__(self, config: WorkerConfig, workers: int, builds_before: int = 0):
         super().__init__(builds_before)
@@ -143,7 +171,31 @@ class _Lane(Seat):
             initializer=_init_worker,
             initargs=(config, workers),
         )
+        self.started = self.pool.submit(_started)
+        self.process = next(iter(self.pool._processes.values()))
         self.future: Future | None = None
+
+    def dead(self) -> bool:
+        return self.process.exitcode is not None
+
+    def loaded(self) -> bool:
+        """Whether its policy loaded (a process that died before saying so did not)."""
+        return self.started.done() and self.started.exception() is None and self.started.result() is None
+
+    def death(self) -> str:
+        """How its process ended, e.g. 'worker process 123 died (SIGKILL)'."""
+        self.process.join(timeout=5.0)  # dead already: reaped at once
+        code = self.process.exitcode
+        if code is None:
+            how = "died"
+        elif code < 0:
+            try:
+                how = f"died ({signal.Signals(-code).name})"
+            except ValueError:
+                how = f"died (signal {-code})"
+        else:
+            how = f"exited (status {code})"
+        return f"worker process {self.process.pid} {how}"
 
 
 class ProcessExecutor:
@@ -154,6 +206,16 @@ class ProcessExecutor:
         self.attempts: dict[str, int] = {}
         self.done: deque[tuple[Job, Any]] = deque()
         self.replaced = 0
+        with loading_notice(config):
+            wait([lane.started for lane in self.lanes])
+        for lane in self.lanes:
+            try:
+                failure = lane.started.result()
+            except BrokenProcessPool:
+                failure = f"{lane.death()} while loading the policy"
+            if failure:
+                self._stop(CLOSE_TIMEOUT)
+                raise UserError(failure)
 
     def submit(self, job: Job) -> None:
         self.queue.put(job)
@@ -163,10 +225,21 @@ class ProcessExecutor:
 
     def next_completed(self) -> tuple[Job, Any]:
         while not self.done:
+            for lane in list(self.lanes):
+                if lane.future is None and lane.dead():  # died between jobs: replaced before it gets one
+                    self._replace(lane, None)
             for lane, job in hand_out(self.lanes, self.queue):
+                try:
+                    lane.future = lane.pool.submit(_run, job)
+                except BrokenProcessPool:  # died a moment ago, between jobs: the job never reached it
+                    lane.job = None
+                    self.queue.put_first(job)
+                    self._replace(lane, None)
+                    continue
                 self.attempts[job.key] = self.attempts.get(job.key, 0) + 1
-                lane.future = lane.pool.submit(_run, job)
             running = {lane.future: lane for lane in self.lanes if lane.future is not None}
+            if not running:
+                continue
             finished, _ = wait(list(running), return_when=FIRST_COMPLETED)
             for future in finished:
                 lane = running[future]
@@ -175,19 +248,33 @@ class ProcessExecutor:
                     result, lane.state = future.result()
                 except BrokenProcessPool:
                     self._replace(lane, job)
+                except WorkerNotStarted as exc:  # a fresh worker whose policy no longer loads
+                    raise UserError(str(exc)) from None
                 else:
                     self.done.append((job, result))
         return self.done.popleft()
 
-    def _replace(self, lane: _Lane, job: Job) -> None:
-        """A worker died: a fresh one takes its place, and its job runs once more (or is an error)."""
+    def _replace(self, lane: _Lane, job: Job | None) -> None:
+        """A worker died: a fresh one takes its place, its job (if any) runs once more (or is an error), and
+        stderr says so in one line."""
+        death = lane.death()
         lane.pool.shutdown(wait=False, cancel_futures=True)
+        if not lane.loaded():  # a fresh worker, after one died: not a job's fault, and not one to retry forever
+            self.lanes.remove(lane)
+            raise UserError(
+                f"{death} while loading the policy; the episodes recorded so far are intact, continue with --resume"
+            )
         self.lanes[self.lanes.index(lane)] = _Lane(self.config, self.workers, lane.builds)
         self.replaced += 1
-        if self.attempts[job.key] >= MAX_ATTEMPTS:
+        if job is None:
+            what = "between jobs; a fresh one takes its place"
+        elif self.attempts[job.key] >= MAX_ATTEMPTS:
+            what = f"running {job.key}, the second to die on it; a fresh one takes its place, {job.key} is an error"
             self.done.append((job, job.failed(f"episode failed: its worker process died {MAX_ATTEMPTS} times")))
         else:
+            what = f"running {job.key}; a fresh one takes its place and runs it again"
             self.queue.put_first(job)
+        print(f"warning: {death} {what}", file=sys.stderr, flush=True)
 
     def builds(self) -> list[int]:
         """Scenes each worker has built (with those of the processes it replaced)."""
@@ -197,13 +284,20 @@ class ProcessExecutor:
         """Each idle worker closes its scenes and policy, then all stop. `interrupted`: a signal stops the run,
         so the busy ones are stopped at once (their episodes are not recorded: a resume runs them) and the idle
         ones get seconds to close."""
+        for lane in self.lanes:
+            if lane.future is None and lane.dead() and not interrupted:
+                print(f"warning: {lane.death()} between jobs, after its last; nothing to run again",
+                      file=sys.stderr, flush=True)  # fmt: skip
+        self._stop(INTERRUPTED_CLOSE_TIMEOUT if interrupted else CLOSE_TIMEOUT, interrupted)
+
+    def _stop(self, timeout: float, interrupted: bool = False) -> None:
         closing = []
         for lane in self.lanes:
-            if lane.future is None:
+            if lane.future is None and not lane.dead():
                 with contextlib.suppress(RuntimeError):  # its process died (BrokenProcessPool): nothing to close
                     closing.append(lane.pool.submit(_close_worker))
         # a worker that fails to close is reported by it, then shut down
-        wait(closing, timeout=INTERRUPTED_CLOSE_TIMEOUT if interrupted else CLOSE_TIMEOUT)
+        wait(closing, timeout=timeout)
         for lane in self.lanes:
             if interrupted:
                 for process in list((getattr(lane.pool, "_processes", None) or {}).values()):

@@ -3,31 +3,42 @@
 `pip install '.[ray]'`. Without --ray-address a local cluster is started for
 the run and stopped after it. Each actor is handed its jobs one at a time, by
 task (executors/routing.py), so its scenes are rarely rebuilt. An actor that
-dies is replaced and its job run once more; a job that kills two actors is
-recorded as an error.
+dies, busy or idle, is replaced, its job run once more and stderr says so in
+one line; a job that kills two actors is recorded as an error. The actors load
+the policy before any episode: one that does not load stops the run with its
+one line.
 """
 
 from __future__ import annotations
 
+import os
+import sys
 from collections import deque
 from typing import Any
 
 from evabench.errors import UserError
 from evabench.executors.local import CLOSE_TIMEOUT, INTERRUPTED_CLOSE_TIMEOUT, MAX_ATTEMPTS
 from evabench.executors.routing import Seat, TaskQueue, hand_out
-from evabench.work import Job, Worker, WorkerConfig, WorkerState, share_the_cpus
+from evabench.work import Job, WorkerConfig, WorkerNotStarted, WorkerState, loading_notice, share_the_cpus, start_worker
 
 
 class _ActorWorker:
     def __init__(self, config: WorkerConfig, workers_here: int):
         share_the_cpus(workers_here)
-        self.worker = Worker(config)
+        self.worker, self.error = start_worker(config)  # never raises: a failed start is said by `started`
+
+    def started(self) -> tuple[int, str | None]:
+        """The actor's process, and why its policy did not load (None: it did)."""
+        return os.getpid(), self.error
 
     def run(self, job: Job) -> tuple[Any, WorkerState]:
+        if self.worker is None:
+            raise WorkerNotStarted(self.error)
         return job.run_on(self.worker), self.worker.state()
 
     def close(self) -> None:
-        self.worker.close()
+        if self.worker is not None:
+            self.worker.close()
 
 
 class _Slot(Seat):
@@ -56,6 +67,17 @@ class RayExecutor:
         self.attempts: dict[str, int] = {}
         self.done: deque[tuple[Job, Any]] = deque()
         self.replaced = 0
+        with loading_notice(config):
+            answers = [slot.actor.started.remote() for slot in self.slots]
+            ray.wait(answers, num_returns=len(answers))
+        for answer in answers:
+            try:
+                _, failure = ray.get(answer)
+            except ray.exceptions.RayActorError:
+                failure = "a Ray worker died while loading the policy"
+            if failure:
+                self.close()
+                raise UserError(failure)
 
     def submit(self, job: Job) -> None:
         self.queue.put(job)
@@ -76,13 +98,20 @@ class RayExecutor:
             try:
                 result, slot.state = ray.get(ref)
             except (ray.exceptions.RayActorError, ray.exceptions.WorkerCrashedError):
+                # whether it died running the job or idle before it, Ray does not say: the job runs again
                 self.replaced += 1
                 fresh = _Slot(self.actor_class.remote(self.config, self.workers_here), slot.builds)
                 self.slots[self.slots.index(slot)] = fresh
                 if self.attempts[job.key] >= MAX_ATTEMPTS:
                     self.done.append((job, job.failed(f"episode failed: its Ray worker died {MAX_ATTEMPTS} times")))
+                    then = f"{job.key}, the second to die on it, is an error"
                 else:
                     self.queue.put_first(job)
+                    then = f"{job.key} runs again"
+                print(f"warning: a Ray worker died before finishing {job.key}; a fresh one takes its place and "
+                      f"{then}", file=sys.stderr, flush=True)  # fmt: skip
+            except WorkerNotStarted as exc:  # a fresh actor whose policy no longer loads
+                raise UserError(str(exc)) from None
             else:
                 self.done.append((job, result))
         return self.done.popleft()

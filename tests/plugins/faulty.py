@@ -196,3 +196,17 @@ class FlakyOraclePolicy:
         if Path(self.fault).exists():
             raise RuntimeError("a passing fault")
         return self.oracle.act(observation)
+
+
+class WaitingPolicy(GoodPolicy):
+    """Loads slowly: its constructor waits until the file `marker` exists (at most a minute, then it fails)."""
+
+    def __init__(self, marker: str):
+        from pathlib import Path
+
+        super().__init__(gain=4.0)
+        for _ in range(600):
+            if Path(marker).exists():
+                return
+            time.sleep(0.1)
+        raise RuntimeError(f"{marker} never appeared")

@@ -1,0 +1,180 @@
+"""A worker that dies, busy or idle, on any executor, is replaced, its job (if any) run again, and the run says so
+in one line; a policy that fails to start stops the run before any episode, in the same one line whatever the
+executor and worker count; a slow load says that it is loading."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from evabench import records as rec
+from evabench.run import run_benchmark
+from tests.conftest import REPO
+from tests.test_resume import alive
+from tests.test_run import GOOD, TINY, comparable
+from tests.test_signals import uninterrupted  # noqa: F401 (a fixture: the undisturbed run of variation=patch)
+
+
+def toy_submission(tmp_path, name, entry, kwargs="{}"):
+    """A copy of the good toy submission under another name, policy entry and kwargs."""
+    sub = tmp_path / name
+    sub.mkdir()
+    text = (GOOD / "submission.yaml").read_text().replace("name: good", f"name: {name}")
+    text = text.replace("tests.plugins.faulty:GoodPolicy", entry).replace("kwargs: {gain: 4.0}", f"kwargs: {kwargs}")
+    (sub / "submission.yaml").write_text(text)
+    return sub
+
+
+def kill_idle_worker_after(monkeypatch, executor_class, episodes, pid_of):
+    """After the `episodes`-th episode comes back, SIGKILL a worker that has no job, and wait until it is gone;
+    returns the PIDs killed."""
+    original = executor_class.next_completed
+    killed, count = [], [0]
+
+    def next_completed(self):
+        out = original(self)
+        count[0] += 1
+        if count[0] == episodes:
+            seats = getattr(self, "lanes", None) or self.slots
+            idle = [seat for seat in seats if seat.job is None]
+            assert idle, "no worker idle here"
+            pid = pid_of(self, idle[0])
+            os.kill(pid, signal.SIGKILL)
+            while alive(pid):
+                time.sleep(0.05)
+            killed.append(pid)
+        return out
+
+    monkeypatch.setattr(executor_class, "next_completed", next_completed)
+    return killed
+
+
+def warnings_in(err):
+    assert "Traceback" not in err, err
+    return [line for line in err.splitlines() if line.startswith("warning:")]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("episodes", [3, 20], ids=["mid-run", "after-the-last"])
+def test_a_worker_process_killed_between_episodes_is_replaced(uninterrupted, tmp_path, monkeypatch, capfd, episodes):  # noqa: F811
+    from evabench.executors.local import ProcessExecutor
+
+    killed = kill_idle_worker_after(monkeypatch, ProcessExecutor, episodes, lambda executor, lane: lane.process.pid)
+    run_benchmark(TINY, GOOD, tmp_path / "run", workers=2, only="variation=patch", frames=False)
+    assert len(killed) == 1
+    assert comparable(tmp_path / "run" / "episodes.jsonl") == comparable(uninterrupted / "episodes.jsonl")
+    after = "nothing to run again" if episodes == 20 else "a fresh one takes its place"
+    assert warnings_in(capfd.readouterr().err) == [
+        f"warning: worker process {killed[0]} died (SIGKILL) between jobs"
+        + (", after its last; nothing to run again" if episodes == 20 else f"; {after}")
+    ]
+
+
+@pytest.mark.slow
+def test_a_ray_worker_killed_between_episodes_is_replaced(uninterrupted, tmp_path, monkeypatch, capfd):  # noqa: F811
+    from evabench.executors.ray import RayExecutor
+
+    def pid_of(executor, slot):
+        return executor.ray.get(slot.actor.started.remote())[0]
+
+    killed = kill_idle_worker_after(monkeypatch, RayExecutor, 3, pid_of)
+    run_benchmark(TINY, GOOD, tmp_path / "run", workers=2, executor="ray", only="variation=patch", frames=False)
+    assert len(killed) == 1
+    assert comparable(tmp_path / "run" / "episodes.jsonl") == comparable(uninterrupted / "episodes.jsonl")
+    [line] = warnings_in(capfd.readouterr().err)
+    assert line.startswith("warning: a Ray worker died before finishing ") and line.endswith(" runs again")
+
+
+def cli_run(sub, out, *extra):
+    return subprocess.run(
+        [sys.executable, "-m", "evabench.cli", "run", str(TINY), "--submission", str(sub), "--out", str(out),
+         "--quiet", "--only", "variation=patch", "--no-frames", *extra],
+        cwd=REPO, capture_output=True, text=True,
+    )  # fmt: skip
+
+
+EXECUTORS = [("local", 1), ("local", 2), ("batched", 1), ("ray", 2)]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("entry", ["tests.plugins.faulty:BrokenConstructor", "tests.plugins.no_such_module:Policy"],
+                         ids=["init-raises", "missing-import"])  # fmt: skip
+def test_a_policy_that_fails_to_start_stops_the_run_in_the_same_line_on_every_executor(tmp_path, entry):
+    from evabench.policy import PolicyLoadError
+    from evabench.submission import load_submission
+
+    sub = toy_submission(tmp_path, "broken", entry)
+    with pytest.raises(PolicyLoadError) as loading:  # what loading it here says
+        load_submission(sub).load_policy()
+    for executor, workers in EXECUTORS:
+        out = tmp_path / f"{executor}-{workers}"
+        done = cli_run(sub, out, "--executor", executor, "--workers", str(workers))
+        assert (done.returncode, done.stderr) == (2, f"error: {loading.value}\n"), (executor, workers)
+        assert not out.exists()  # no episode, no run folder
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("workers", [1, 2])
+def test_a_slow_load_says_once_that_it_is_loading(tmp_path, monkeypatch, workers):
+    """The policy loads once the notice is written (the marker it waits for is made by the notice's write)."""
+    import io
+
+    import evabench.work
+
+    marker = tmp_path / "noticed"
+
+    class Stderr(io.StringIO):
+        def write(self, text):
+            if "loading policy" in text:
+                marker.touch()
+            return super().write(text)
+
+    monkeypatch.setattr(evabench.work, "LOADING_NOTICE_AFTER", 0.5)
+    monkeypatch.setattr(sys, "stderr", Stderr())
+    sub = toy_submission(tmp_path, "waiting", "tests.plugins.faulty:WaitingPolicy", f"{{marker: '{marker}'}}")
+    run_benchmark(TINY, sub, tmp_path / "run", workers=workers, only="variation=patch", frames=False)
+    assert sys.stderr.getvalue().count("loading policy") == 1
+    assert "loading policy 'waiting' ...\n" in sys.stderr.getvalue()
+    assert len(list(rec.read_records(tmp_path / "run" / "episodes.jsonl"))) == 20
+
+
+CLEAN_ONLY = """name: clean-only
+version: 1
+seed: 7
+render: {backend: egl, antialias: false}
+suites:
+  libero_spatial: {tasks: [0], init_states: {first: 2}, max_steps: 6}
+variations: {}
+protocol:
+  wait_steps: 2
+  random: {episodes_per_task: 2}
+  optimized: {population: 3, generations: 2}
+  evaluation: {episodes_per_task: 2}
+"""
+
+
+@pytest.mark.slow
+def test_a_result_whose_every_episode_killed_its_workers_is_not_filed(tmp_path, capfd):
+    from evabench.cli import main
+
+    spec = tmp_path / "clean-only.yaml"
+    spec.write_text(CLEAN_ONLY)
+    sub = toy_submission(tmp_path, "killing", "tests.plugins.faulty:KillingPolicy")
+    run_benchmark(spec, sub, tmp_path / "run", workers=2, frames=False)
+    records = list(rec.read_records(tmp_path / "run" / "episodes.jsonl"))
+    assert [r["error"] for r in records] == ["episode failed: its worker process died 2 times"] * 2
+    deaths = warnings_in(capfd.readouterr().err)
+    assert len(deaths) == 4 and all(" exited (status 3) running 0-clean/" in line for line in deaths), deaths
+    results = tmp_path / "results"
+    code = main(["add-result", str(tmp_path / "run"), "--submission", str(sub), "--results", str(results),
+                 "--spec", str(spec), "--sample", "0"])  # fmt: skip
+    err = capfd.readouterr().err
+    assert code == 2 and not results.exists()
+    assert err == (
+        f"error: {tmp_path / 'run'}: each of its 2 episodes killed its worker process (its error: 'episode failed: "
+        "its worker process died 2 times'), so it measures no policy and is not added; find what kills the "
+        "worker, then run it again\n"
+    )
