@@ -71,6 +71,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="local processes (default), batched (one act_batch call per step for a generation), or ray",
     )  # fmt: skip
     p.add_argument("--ray-address", help="an existing Ray cluster (default: start a local one)")
+    p.add_argument("--ray-timeout", type=float, help="seconds to wait for --ray-address to answer (default 30)")
     p.add_argument("--only", help="part of the spec, e.g. suite=libero_spatial,variation=patch")
     p.add_argument("--quiet", action="store_true", help="no live progress line")
     p.add_argument("--resume", action="store_true", help="continue the run in --out where it stopped")
@@ -165,6 +166,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         workers=args.workers,
         executor=args.executor,
         address=args.ray_address,
+        ray_timeout=args.ray_timeout,
         only=args.only,
         progress=not args.quiet,
         argv=sys.argv,

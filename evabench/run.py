@@ -622,6 +622,7 @@ def _run_benchmark(
     workers: int = 1,
     executor: str = "local",
     address: str | None = None,
+    ray_timeout: float | None = None,
     only: str | None = None,
     progress: bool = False,
     argv: list[str] | None = None,
@@ -661,7 +662,7 @@ def _run_benchmark(
         raise UserError(f"{out} already holds a run; continue it with --resume or choose another --out")
     config = WorkerConfig(spec_path=Path(spec_path).resolve(), submission_path=submission.folder)
     # The executor first: one that refuses the policy (or a missing Ray) leaves no run folder behind.
-    pool = make_executor(executor, config, workers, address)
+    pool = make_executor(executor, config, workers, address, ray_timeout)
     if not resume:
         try:
             resuming.write_manifest(out, manifest)

@@ -48,8 +48,57 @@ class _Slot(Seat):
         self.ref = None
 
 
+CONNECT_TIMEOUT = 30.0
+"""Seconds to wait for a --ray-address to answer before giving up (run --ray-timeout)."""
+
+
+def wait_for(address: str, timeout: float) -> None:
+    """Return once something listens at a 'host:port' address (ray://host:port too); a UserError after `timeout`
+    seconds. Ray itself retries an address that does not answer for minutes, warning every few seconds."""
+    import socket
+    import time
+
+    host, sep, port = address.removeprefix("ray://").rpartition(":")
+    if not sep or not port.isdigit():  # 'auto' and the like: Ray finds the cluster
+        return
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            with socket.create_connection((host.strip("[]"), int(port)), timeout=max(0.1, min(2.0, timeout))):
+                return
+        except OSError as exc:
+            reason = exc.strerror or str(exc) or type(exc).__name__
+        if time.monotonic() >= deadline:
+            raise UserError(
+                f"cannot reach the Ray cluster at {address} within {timeout:g} s ({reason}): is it running there? "
+                "(wait longer with --ray-timeout)"
+            )
+        time.sleep(0.5)
+
+
+def join(ray, address: str, timeout: float) -> None:
+    """ray.init on the cluster at `address`, in one line if it fails: unreachable, or authentication refused."""
+    wait_for(address, timeout)
+    try:
+        ray.init(address=address, include_dashboard=False, log_to_driver=False, configure_logging=False)
+    except ray.exceptions.AuthenticationError:
+        here = os.environ.get("RAY_AUTH_MODE", "")
+        hint = (
+            "set RAY_AUTH_MODE as the cluster was started (RAY_AUTH_MODE=disabled for one without token authentication)"
+            if here != "disabled"
+            else "the cluster uses token authentication: unset RAY_AUTH_MODE=disabled and copy its token "
+            "(`ray get-auth-token` on the head node) to ~/.ray/auth_token, or point RAY_AUTH_TOKEN_PATH at it"
+        )
+        raise UserError(f"the Ray cluster at {address} refused this process's authentication: {hint}") from None
+    except (ConnectionError, RuntimeError, ValueError) as exc:
+        from evabench.work import last_line
+
+        raise UserError(f"cannot join the Ray cluster at {address}: {last_line(exc)}") from None
+
+
 class RayExecutor:
-    def __init__(self, config: WorkerConfig, workers: int, address: str | None = None):
+    def __init__(self, config: WorkerConfig, workers: int, address: str | None = None,
+                 timeout: float = CONNECT_TIMEOUT):  # fmt: skip
         try:
             import ray
         except ImportError:
@@ -57,8 +106,10 @@ class RayExecutor:
         self.ray = ray
         self.owns_cluster = not ray.is_initialized() and address is None
         if not ray.is_initialized():
-            options = {"address": address} if address else {"num_cpus": workers}
-            ray.init(include_dashboard=False, log_to_driver=False, configure_logging=False, **options)
+            if address:
+                join(ray, address, timeout)
+            else:
+                ray.init(include_dashboard=False, log_to_driver=False, configure_logging=False, num_cpus=workers)
         self.config = config
         self.actor_class = ray.remote(num_cpus=1, max_restarts=0)(_ActorWorker)
         self.workers_here = workers if self.owns_cluster else 1  # on a cluster of its own, all on this machine
