@@ -3,31 +3,42 @@
 `pip install '.[ray]'`. Without --ray-address a local cluster is started for
 the run and stopped after it. Each actor is handed its jobs one at a time, by
 task (executors/routing.py), so its scenes are rarely rebuilt. An actor that
-dies is replaced and its job run once more; a job that kills two actors is
-recorded as an error.
+dies, busy or idle, is replaced, its job run once more and stderr says so in
+one line; a job that kills two actors is recorded as an error. The actors load
+the policy before any episode: one that does not load stops the run with its
+one line.
 """
 
 from __future__ import annotations
 
+import os
+import sys
 from collections import deque
 from typing import Any
 
 from evabench.errors import UserError
 from evabench.executors.local import CLOSE_TIMEOUT, INTERRUPTED_CLOSE_TIMEOUT, MAX_ATTEMPTS
 from evabench.executors.routing import Seat, TaskQueue, hand_out
-from evabench.work import Job, Worker, WorkerConfig, WorkerState, share_the_cpus
+from evabench.work import Job, WorkerConfig, WorkerNotStarted, WorkerState, loading_notice, share_the_cpus, start_worker
 
 
 class _ActorWorker:
     def __init__(self, config: WorkerConfig, workers_here: int):
         share_the_cpus(workers_here)
-        self.worker = Worker(config)
+        self.worker, self.error = start_worker(config)  # never raises: a failed start is said by `started`
+
+    def started(self) -> tuple[int, str | None]:
+        """The actor's process, and why its policy did not load (None: it did)."""
+        return os.getpid(), self.error
 
     def run(self, job: Job) -> tuple[Any, WorkerState]:
+        if self.worker is None:
+            raise WorkerNotStarted(self.error)
         return job.run_on(self.worker), self.worker.state()
 
     def close(self) -> None:
-        self.worker.close()
+        if self.worker is not None:
+            self.worker.close()
 
 
 class _Slot(Seat):
@@ -37,8 +48,57 @@ class _Slot(Seat):
         self.ref = None
 
 
+CONNECT_TIMEOUT = 30.0
+"""Seconds to wait for a --ray-address to answer before giving up (run --ray-timeout)."""
+
+
+def wait_for(address: str, timeout: float) -> None:
+    """Return once something listens at a 'host:port' address (ray://host:port too); a UserError after `timeout`
+    seconds. Ray itself retries an address that does not answer for minutes, warning every few seconds."""
+    import socket
+    import time
+
+    host, sep, port = address.removeprefix("ray://").rpartition(":")
+    if not sep or not port.isdigit():  # 'auto' and the like: Ray finds the cluster
+        return
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            with socket.create_connection((host.strip("[]"), int(port)), timeout=max(0.1, min(2.0, timeout))):
+                return
+        except OSError as exc:
+            reason = exc.strerror or str(exc) or type(exc).__name__
+        if time.monotonic() >= deadline:
+            raise UserError(
+                f"cannot reach the Ray cluster at {address} within {timeout:g} s ({reason}): is it running there? "
+                "(wait longer with --ray-timeout)"
+            )
+        time.sleep(0.5)
+
+
+def join(ray, address: str, timeout: float) -> None:
+    """ray.init on the cluster at `address`, in one line if it fails: unreachable, or authentication refused."""
+    wait_for(address, timeout)
+    try:
+        ray.init(address=address, include_dashboard=False, log_to_driver=False, configure_logging=False)
+    except ray.exceptions.AuthenticationError:
+        here = os.environ.get("RAY_AUTH_MODE", "")
+        hint = (
+            "set RAY_AUTH_MODE as the cluster was started (RAY_AUTH_MODE=disabled for one without token authentication)"
+            if here != "disabled"
+            else "the cluster uses token authentication: unset RAY_AUTH_MODE=disabled and copy its token "
+            "(`ray get-auth-token` on the head node) to ~/.ray/auth_token, or point RAY_AUTH_TOKEN_PATH at it"
+        )
+        raise UserError(f"the Ray cluster at {address} refused this process's authentication: {hint}") from None
+    except (ConnectionError, RuntimeError, ValueError) as exc:
+        from evabench.work import last_line
+
+        raise UserError(f"cannot join the Ray cluster at {address}: {last_line(exc)}") from None
+
+
 class RayExecutor:
-    def __init__(self, config: WorkerConfig, workers: int, address: str | None = None):
+    def __init__(self, config: WorkerConfig, workers: int, address: str | None = None,
+                 timeout: float = CONNECT_TIMEOUT):  # fmt: skip
         try:
             import ray
         except ImportError:
@@ -46,8 +106,10 @@ class RayExecutor:
         self.ray = ray
         self.owns_cluster = not ray.is_initialized() and address is None
         if not ray.is_initialized():
-            options = {"address": address} if address else {"num_cpus": workers}
-            ray.init(include_dashboard=False, log_to_driver=False, configure_logging=False, **options)
+            if address:
+                join(ray, address, timeout)
+            else:
+                ray.init(include_dashboard=False, log_to_driver=False, configure_logging=False, num_cpus=workers)
         self.config = config
         self.actor_class = ray.remote(num_cpus=1, max_restarts=0)(_ActorWorker)
         self.workers_here = workers if self.owns_cluster else 1  # on a cluster of its own, all on this machine
@@ -56,6 +118,17 @@ class RayExecutor:
         self.attempts: dict[str, int] = {}
         self.done: deque[tuple[Job, Any]] = deque()
         self.replaced = 0
+        with loading_notice(config):
+            answers = [slot.actor.started.remote() for slot in self.slots]
+            ray.wait(answers, num_returns=len(answers))
+        for answer in answers:
+            try:
+                _, failure = ray.get(answer)
+            except ray.exceptions.RayActorError:
+                failure = "a Ray worker died while loading the policy"
+            if failure:
+                self.close()
+                raise UserError(failure)
 
     def submit(self, job: Job) -> None:
         self.queue.put(job)
@@ -76,13 +149,20 @@ class RayExecutor:
             try:
                 result, slot.state = ray.get(ref)
             except (ray.exceptions.RayActorError, ray.exceptions.WorkerCrashedError):
+                # whether it died running the job or idle before it, Ray does not say: the job runs again
                 self.replaced += 1
                 fresh = _Slot(self.actor_class.remote(self.config, self.workers_here), slot.builds)
                 self.slots[self.slots.index(slot)] = fresh
                 if self.attempts[job.key] >= MAX_ATTEMPTS:
                     self.done.append((job, job.failed(f"episode failed: its Ray worker died {MAX_ATTEMPTS} times")))
+                    then = f"{job.key}, the second to die on it, is an error"
                 else:
                     self.queue.put_first(job)
+                    then = f"{job.key} runs again"
+                print(f"warning: a Ray worker died before finishing {job.key}; a fresh one takes its place and "
+                      f"{then}", file=sys.stderr, flush=True)  # fmt: skip
+            except WorkerNotStarted as exc:  # a fresh actor whose policy no longer loads
+                raise UserError(str(exc)) from None
             else:
                 self.done.append((job, result))
         return self.done.popleft()

@@ -213,3 +213,17 @@ class OnceSlowPolicy(GoodPolicy):
             Path(self.marker).write_text("slow once")
             time.sleep(self.seconds)
         return super().act(observation)
+
+
+class WaitingPolicy(GoodPolicy):
+    """Loads slowly: its constructor waits until the file `marker` exists (at most a minute, then it fails)."""
+
+    def __init__(self, marker: str):
+        from pathlib import Path
+
+        super().__init__(gain=4.0)
+        for _ in range(600):
+            if Path(marker).exists():
+                return
+            time.sleep(0.1)
+        raise RuntimeError(f"{marker} never appeared")
