@@ -41,6 +41,7 @@ from evabench.resume import other_cpus
 from evabench.run import PLAN_TOLERANCE
 from evabench.runfolder import check_manifest, load_run, manifest_path
 from evabench.seeding import derive_rng
+from evabench.work import all_died_with_their_workers
 
 STOCHASTIC_AGREEMENT = 0.8
 """Share of sampled episodes whose outcome must agree for a stochastic policy."""
@@ -262,11 +263,6 @@ def timed_out(record_or_error: dict[str, Any] | str | None) -> bool:
     return bool(error) and error.startswith("policy timed out")
 
 
-def died_with_workers(records: list[dict[str, Any]]) -> bool:
-    """Whether every episode is one that no worker could run (each that tried died): a result of nothing."""
-    return bool(records) and all(r["steps"] == 0 and "worker process died" in (r["error"] or "") for r in records)
-
-
 def why_differs(record: dict[str, Any], again, replay: Replayed | None) -> str | None:
     """Where a policy re-run first left its record: the physics, the policy's inputs (the renderer), or its
     actions on identical inputs (its numerics); None where the record keeps no digests to tell."""
@@ -315,7 +311,7 @@ def verify_run(
     spec = load_spec(spec_path)
     submission = load_submission(submission_path)
     report.problems += check_integrity(run, spec, submission, summary, manifest, records)
-    if died_with_workers(records):
+    if all_died_with_their_workers(records):
         report.problems.append(
             f"episodes.jsonl: all {len(records)} episodes died with their worker processes: nothing ran, so there "
             "is nothing to verify (the policy probably cannot start: run check-policy)"

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import sys
 import threading
 import time
@@ -57,6 +58,17 @@ class EpisodeJob:
     def failed(self, message: str, wall_seconds: float = 0.0) -> Outcome:
         """The outcome of this episode when it could not run: an error, no steps."""
         return Outcome(False, 0, message, np.zeros((0, 7)), np.zeros((0, 3)), wall_seconds=wall_seconds)
+
+
+DIED_WITH_ITS_WORKERS = re.compile(r"episode failed: its (?:worker process|Ray worker) died \d+ times")
+"""The error of an episode that killed each worker that ran it (evabench.executors)."""
+
+
+def all_died_with_their_workers(records: list[dict[str, Any]]) -> bool:
+    """Whether every episode is one that no worker could run (each that tried died): a result of nothing."""
+    return bool(records) and all(
+        isinstance(r.get("error"), str) and DIED_WITH_ITS_WORKERS.fullmatch(r["error"]) for r in records
+    )
 
 
 def job_from(record: dict[str, Any], spec) -> EpisodeJob:

@@ -364,16 +364,13 @@ def read_submission(path: Path) -> tuple[Submission, dict[str, Any]]:
     return submission, raw
 
 
-DIED_WITH_ITS_WORKERS = re.compile(r"episode failed: its (?:worker process|Ray worker) died \d+ times")
-"""The error of an episode that killed each worker that ran it (evabench.executors)."""
-
-
 def check_filable(run: Path, partial: bool = False, spec_path: Path | None = None) -> Coverage:
     """What the finished run in `run` covers; an error if it holds no episode, or is partial and `partial` is off.
 
     The spec is `spec_path`, else the one the run names (run.json's `spec_path`), as `evabench verify` reads it.
     """
     from evabench.runfolder import load_run
+    from evabench.work import all_died_with_their_workers
 
     summary, manifest, records, problems = load_run(run)
     if problems:
@@ -382,7 +379,7 @@ def check_filable(run: Path, partial: bool = False, spec_path: Path | None = Non
         raise UserError(f"{run}/run.json: not a run manifest (no spec_path)")
     if not records:
         raise UserError(f"{run}: holds no episodes, so there is no result to add")
-    if all(isinstance(r.get("error"), str) and DIED_WITH_ITS_WORKERS.fullmatch(r["error"]) for r in records):
+    if all_died_with_their_workers(records):
         raise UserError(
             f"{run}: each of its {len(records)} episodes killed its worker process "
             f"(its error: '{records[0]['error']}'), so it measures no policy and is not added; "
