@@ -14,8 +14,7 @@ from evabench.adversarial import adversarial_plan
 from evabench.cli import main as cli
 from evabench.errors import UserError
 from evabench.spec import load_spec
-
-from .conftest import REPO
+from tests.helpers import REPO
 
 TINY = REPO / "tests" / "specs" / "tiny.yaml"
 GOOD = REPO / "tests" / "plugins" / "submissions" / "good"

@@ -13,8 +13,7 @@ from evabench import demos, suites
 from evabench.cli import main as cli
 from evabench.errors import UserError
 from evabench.render import Camera
-
-from .conftest import REPO
+from tests.helpers import REPO
 
 TOY_LEARNER = REPO / "tests" / "plugins" / "submissions" / "good"
 
