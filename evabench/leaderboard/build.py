@@ -253,13 +253,50 @@ def policy_files(
     data, root = f"data/{result.key}", "../../"
     files: dict[str, bytes] = {}
     frame = agg.episodes_frame(result.records)
+    search_plots, scale_plots, eef_plots = _plot_sections(result, files, data, root)
+    feasibility = agg.feasibility_rows(summary, block.cells)
+    tasks, task_columns = _task_table(frame)
+    context = {
+        **common,
+        "page": "policy",
+        "root": root,
+        "r": _policy_view(result, block),
+        "spec": spec_heading(spec),
+        "p": summary["provenance"],
+        "block": block,
+        "columns": columns,
+        "tasks": tasks,
+        "task_columns": task_columns,
+        "search_plots": search_plots,
+        "scale_plots": scale_plots,
+        "eef_plots": eef_plots,
+        "frames": _frame_section(result, files, data, root),
+        "feasibility": feasibility,
+        "worst": agg.worst_configurations(summary, spec),
+        "downloads": _downloads(result, block, frame, files, data, root, labelled=bool(feasibility)),
+        "ablations": ablation_tables(summary, spec, common["paper_ablations"]),
+        "before_after": before_after_view(compared[result.key], files, data, root) if result.key in compared else None,
+        "fine_tuned": [
+            {"display_name": c.tuned.submission.display_name, "href": f"{root}policies/{c.tuned.key}.html"}
+            for _, c in sorted(compared.items())
+            if c.base.key == result.key
+        ],
+    }
+    files[f"policies/{result.key}.html"] = _text(pages.render("policy.html", **context))
+    return files
+
+
+def _plot_sections(result: Result, files: dict[str, bytes], data: str, root: str) -> tuple[list, list, list]:
+    """The search curves, the scale curves and the end-effector paths of the worst episodes: SVGs into
+    `files`, and what the page shows of each."""
+    summary = result.summary
     search_plots, scale_plots, eef_plots = [], [], []
     curves = agg.search_curves(summary)
     for suite, variation in _pairs(curves):
         file = f"{data}/plots/search-{suite}-{variation}.svg"
         files[file] = _text(plots.search_curve(curves, suite, variation))
         search_plots.append({"src": f"{root}{file}", "title": _title(suite, variation)})
-    scales = agg.scale_curves(summary, spec.protocol.ablation_scale_ratios)
+    scales = agg.scale_curves(summary, result.spec.protocol.ablation_scale_ratios)
     for suite, variation in _pairs(scales):
         file = f"{data}/plots/scale-{suite}-{variation}.svg"
         files[file] = _text(plots.scale_curve(scales, suite, variation))
@@ -272,14 +309,25 @@ def policy_files(
         if clean is None:
             title += " (no clean episode from this init state)"
         eef_plots.append({"src": f"{root}{file}", "title": title})
+    return search_plots, scale_plots, eef_plots
+
+
+def _frame_section(result: Result, files: dict[str, bytes], data: str, root: str) -> list[dict]:
+    """Each filmed strip (the search's worst episode and its clean pair), copied into `files`."""
     frames = []
-    for entry in summary.get("frames", []):
+    for entry in result.summary.get("frames", []):
         view = {"title": _title(entry["suite"], entry["variation"]) + f", task {entry['task']}"}
         for role in ("worst", "clean"):
             film = entry[role]
             files[f"{data}/{film['file']}"] = (result.folder / film["file"]).read_bytes()
             view[role] = {"src": f"{root}{data}/{film['file']}", "key": film["key"], "reproduced": film["reproduced"]}
         frames.append(view)
+    return frames
+
+
+def _downloads(result: Result, block: agg.Block, frame, files: dict[str, bytes], data: str, root: str, *,
+               labelled: bool) -> list[tuple[str, str]]:  # fmt: skip
+    """The result's data as files to download (copied into `files`), each with what it holds."""
     files[f"{data}/summary.json"] = (result.folder / "summary.json").read_bytes()
     files[f"{data}/summary.csv"] = _text(agg.summary_csv(block.cells))
     files[f"{data}/episodes.jsonl"] = (result.folder / "episodes.jsonl").read_bytes()
@@ -290,30 +338,31 @@ def policy_files(
         (f"{root}{data}/episodes.jsonl", "episode records (JSON lines, as submitted and verified)"),
         (f"{root}{data}/episodes.csv", "episodes (CSV, one row per episode)"),
     ]
-    feasibility = agg.feasibility_rows(summary, block.cells)
-    if feasibility:
+    if labelled:
         files[f"{data}/{LABELS_FILE}"] = (result.folder / LABELS_FILE).read_bytes()
         downloads.append((f"{root}{data}/{LABELS_FILE}", "feasibility labels (JSON lines, as submitted and verified)"))
+    return downloads
+
+
+def _task_table(frame) -> tuple[list[dict], list[tuple[str, str, str]]]:
+    """The per-task rows (with each task's instruction) and the columns the rows have cells in."""
     tasks = agg.task_rows(frame)
     for row in tasks:
         row["instruction"] = _instruction(row["suite"], row["task"])
     present = {k for row in tasks for k in row["cells"]}
-    task_columns = [(agg.CLEAN, agg.CLEAN, "Clean")] + [
+    columns = [(agg.CLEAN, agg.CLEAN, "Clean")] + [
         (condition, phase, f"{label} {phase_label}")
         for condition, label in agg.CONDITIONS[1:]
         for phase, phase_label in agg.PHASES
         if (condition, phase) in present
     ]
-    ba = None
-    if result.key in compared:
-        ba = before_after_view(compared[result.key], files, data, root)
-    fine_tuned = [
-        {"display_name": c.tuned.submission.display_name, "href": f"{root}policies/{c.tuned.key}.html"}
-        for _, c in sorted(compared.items())
-        if c.base.key == result.key
-    ]
-    sub = result.submission
-    view = {
+    return tasks, columns
+
+
+def _policy_view(result: Result, block: agg.Block) -> dict[str, Any]:
+    """Who the policy is and what the result covers, for the page's heading."""
+    sub, summary = result.submission, result.summary
+    return {
         "name": result.name,
         "display_name": sub.display_name,
         "privileged": sub.privileged,
@@ -328,30 +377,6 @@ def policy_files(
         "only": result.manifest.get("only"),
         "partial": block.partial,
     }
-    context = {
-        **common,
-        "page": "policy",
-        "root": root,
-        "r": view,
-        "spec": spec_heading(spec),
-        "p": summary["provenance"],
-        "block": block,
-        "columns": columns,
-        "tasks": tasks,
-        "task_columns": task_columns,
-        "search_plots": search_plots,
-        "scale_plots": scale_plots,
-        "eef_plots": eef_plots,
-        "frames": frames,
-        "feasibility": feasibility,
-        "worst": agg.worst_configurations(summary, spec),
-        "downloads": downloads,
-        "ablations": ablation_tables(summary, spec, common["paper_ablations"]),
-        "before_after": ba,
-        "fine_tuned": fine_tuned,
-    }
-    files[f"policies/{result.key}.html"] = _text(pages.render("policy.html", **context))
-    return files
 
 
 def before_after_view(comparison: before_after.Comparison, files: dict[str, bytes], data: str, root: str) -> dict:
