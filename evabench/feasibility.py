@@ -29,6 +29,7 @@ from evabench import __version__, signals
 from evabench import records as rec
 from evabench.errors import UserError
 from evabench.files import write_atomic
+from evabench.runfolder import load_run, manifest_path, sealed_lines
 
 LABELS_FILE = "feasibility.jsonl"
 LABEL_SCHEMA = "evabench.feasibility/1"
@@ -143,26 +144,14 @@ def labels_digest(labels: list[dict[str, Any]]) -> str:
 
 def read_labels(path: Path) -> tuple[list[dict[str, Any]], list[str]]:
     """The labels in a feasibility.jsonl, and a problem for each line that is not a valid, unedited label."""
-    labels, problems = [], []
+    labels = []
     try:
         text = path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as exc:
         return [], [f"{LABELS_FILE}: cannot read: {exc}"]
     seen = set()
-    for number, raw in enumerate(text.splitlines(), start=1):
-        where = f"{LABELS_FILE}:{number}"
-        try:
-            line = json.loads(raw)
-            check_label(line, where)
-        except json.JSONDecodeError as exc:
-            problems.append(f"{where}: not a JSON line (column {exc.colno})")
-            continue
-        except rec.RecordError as exc:
-            problems.append(str(exc))
-            continue
-        except RecursionError:
-            problems.append(f"{where}: nested too deeply")
-            continue
+    lines, problems = sealed_lines(text, LABELS_FILE, check_label)
+    for where, line in lines:
         if line["key"] in seen:
             problems.append(f"{where}: episode {line['key']} is labelled twice")
             continue
@@ -277,7 +266,6 @@ def _label_run(
     argv: list[str] | None = None,
     retry_errored: bool = False,
 ) -> dict[str, Any]:
-    from evabench.runfolder import load_run, manifest_path
     from evabench.spec import load_spec
     from evabench.submission import load_submission
     from evabench.summary import code_version, records_digest

@@ -47,14 +47,22 @@ def load_run(run: Path) -> tuple[dict[str, Any], dict[str, Any], list[dict[str, 
         raise UserError(str(exc)) from None
     except RecursionError:
         raise UserError(f"{run / 'summary.json'}: nested too deeply") from None
-    records = []
-    for number, line in enumerate(texts["episodes.jsonl"].splitlines(), start=1):
-        where = f"episodes.jsonl:{number}"
+    lines, bad = sealed_lines(texts["episodes.jsonl"], "episodes.jsonl", rec.check_record, "record")
+    return summary, manifest, [line for _, line in lines], problems + bad
+
+
+def sealed_lines(text: str, name: str, check, what: str = "line") -> tuple[list[tuple[str, Any]], list[str]]:
+    """Each line of a sealed JSON-lines file (episodes, labels) that `check(line, where)` accepts, with where it
+    is ('name:N'), and a problem naming each other line: not JSON, too deeply nested, or refused by `check`
+    (a records.RecordError: another schema, or edited since it was sealed)."""
+    lines, problems = [], []
+    for number, raw in enumerate(text.splitlines(), start=1):
+        where = f"{name}:{number}"
         try:
-            record = json.loads(line)
-            rec.check_record(record, where)
+            line = json.loads(raw)
+            check(line, where)
         except json.JSONDecodeError as exc:
-            problems.append(f"{where}: not a JSON record (column {exc.colno})")
+            problems.append(f"{where}: not a JSON {what} (column {exc.colno})")
             continue
         except rec.RecordError as exc:
             problems.append(str(exc))
@@ -62,8 +70,8 @@ def load_run(run: Path) -> tuple[dict[str, Any], dict[str, Any], list[dict[str, 
         except RecursionError:
             problems.append(f"{where}: nested too deeply")
             continue
-        records.append(record)
-    return summary, manifest, records, problems
+        lines.append((where, line))
+    return lines, problems
 
 
 def check_manifest(run: Path, manifest: Any) -> None:
