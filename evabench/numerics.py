@@ -28,13 +28,7 @@ def cpu_model() -> str:
     and torch take other code paths on another model, and two machines that report the same name may differ
     in AVX-512 (measured: an 'AMD EPYC' with avx512f and one without plan the same search to 1e-14, not bit for
     bit). Provenance written before 2026-12-21 holds the name alone, which never equals this."""
-    fields: dict[str, str] = {}
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            key, _, value = line.partition(":")
-            fields.setdefault(key.strip(), value.strip())  # the first CPU's
-    except OSError:
-        pass
+    fields = _cpuinfo()
     name, flags = fields.get("model name") or platform.processor(), set(fields.get("flags", "").split())
     return f"{name} [{' '.join(f for f in CPU_FEATURES if f in flags) or 'none of ' + ' '.join(CPU_FEATURES)}]"
 
@@ -91,9 +85,10 @@ def _torch() -> dict[str, Any] | None:
     }
 
 
-def _gpu_driver() -> str | None:
+def gpu(fields: str = "name") -> str | None:
+    """nvidia-smi's answer for `fields` (e.g. 'name,driver_version'), or None where there is no NVIDIA GPU."""
     try:
-        out = subprocess.run(["nvidia-smi", "--query-gpu=name,driver_version", "--format=csv,noheader"],
+        out = subprocess.run(["nvidia-smi", f"--query-gpu={fields}", "--format=csv,noheader"],
                              capture_output=True, text=True, timeout=5)  # fmt: skip
     except (OSError, subprocess.TimeoutExpired):
         return None
@@ -114,7 +109,7 @@ def platform_class() -> dict[str, Any]:
         "pins": {name: os.environ[name] for name in PIN_VARIABLES if name in os.environ},
         "openblas": openblas_core(),
         "torch": _torch(),
-        "gpu": _gpu_driver(),
+        "gpu": gpu("name,driver_version"),
     }
 
 
