@@ -11,6 +11,7 @@ import shutil
 import subprocess
 
 import pytest
+import yaml
 
 from evabench.run import run_benchmark
 from tests.helpers import GOOD, TINY, comparable
@@ -49,19 +50,31 @@ def temporaries(folder):
 
 
 @pytest.fixture(scope="module")
-def finished(tmp_path_factory):
+def spec(tmp_path_factory):
+    """The tiny spec without its ablation phases: 12 episodes, so that episodes.jsonl (each record keeping its
+    actions and per-step digests) stays smaller than a filmed strip, which the filming case needs."""
+    folder = tmp_path_factory.mktemp("spec")
+    shutil.copytree(TINY.parent / "patches", folder / "patches")
+    raw = yaml.safe_load(TINY.read_text())
+    del raw["protocol"]["ablations"]
+    (folder / TINY.name).write_text(yaml.safe_dump(raw, sort_keys=False))
+    return folder / TINY.name
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory, spec):
     out = tmp_path_factory.mktemp("undisturbed") / "run"
-    run_benchmark(TINY, GOOD, out, only="variation=patch")
+    run_benchmark(spec, GOOD, out, only="variation=patch")
     return out
 
 
-def run_args(out, *extra):
-    return ["run", str(TINY), "--submission", str(GOOD), "--out", str(out), "--only", "variation=patch", "--quiet",
+def run_args(spec, out, *extra):
+    return ["run", str(spec), "--submission", str(GOOD), "--out", str(out), "--only", "variation=patch", "--quiet",
             *extra]  # fmt: skip
 
 
 def resumes_to_the_same(out, finished):
-    resumed = cli(*run_args(out, "--resume"))
+    resumed = cli(*run_args(json.loads((finished / "run.json").read_text())["spec_path"], out, "--resume"))
     assert resumed.returncode == 0, resumed.stderr
     assert comparable(out / "episodes.jsonl") == comparable(finished / "episodes.jsonl")
     a, b = (json.loads((f / "summary.json").read_text()) for f in (out, finished))
@@ -69,10 +82,10 @@ def resumes_to_the_same(out, finished):
 
 
 @pytest.mark.slow
-def test_a_full_disk_while_recording_episodes(disk, finished):
+def test_a_full_disk_while_recording_episodes(disk, finished, spec):
     out = disk / "run"
     filler = leave_free(disk, 4)  # run.lock, run.json, sessions.jsonl and a page of episodes
-    stopped = cli(*run_args(out))
+    stopped = cli(*run_args(spec, out))
     assert stopped.returncode == 2
     assert stopped.stderr == f"error: cannot write {out / 'episodes.jsonl'}: {ROOM}\n"
     assert temporaries(out) == []
@@ -82,7 +95,7 @@ def test_a_full_disk_while_recording_episodes(disk, finished):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("stage", ["rewrite", "filming", "summary"])
-def test_a_full_disk_after_the_episodes(disk, finished, stage):
+def test_a_full_disk_after_the_episodes(disk, finished, spec, stage):
     """The episodes all recorded (the run was killed after them): the resume rewrites them sorted, films, and
     writes the summary; the disk is full at the one named."""
     out = disk / "run"
@@ -97,7 +110,7 @@ def test_a_full_disk_after_the_episodes(disk, finished, stage):
     }[stage]
     assert pages(worst) > pages(out / "episodes.jsonl")  # else the filming case would fail at the rewrite
     filler = leave_free(disk, free)
-    stopped = cli(*run_args(out, "--resume"))
+    stopped = cli(*run_args(spec, out, "--resume"))
     assert stopped.returncode == 2
     assert stopped.stderr == f"error: cannot write {file}: {ROOM}\n"
     assert temporaries(out) == [] and (out / "episodes.jsonl").read_bytes() == episodes
