@@ -3,6 +3,7 @@ in one line; a policy that fails to start stops the run before any episode, in t
 executor and worker count; a slow load says that it is loading."""
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -166,7 +167,10 @@ def test_a_result_whose_every_episode_killed_its_workers_is_not_filed(tmp_path, 
     records = list(rec.read_records(tmp_path / "run" / "episodes.jsonl"))
     assert [r["error"] for r in records] == ["episode failed: its worker process died 2 times"] * 2
     deaths = warnings_in(capfd.readouterr().err)
-    assert len(deaths) == 4 and all(" exited (status 3) running 0-clean/" in line for line in deaths), deaths
+    # one line per death naming its episode; its exit status where the pool reaped the process itself
+    assert len(deaths) == 4 and all(
+        re.search(r" (exited \(status 3\)|died) running 0-clean/", line) for line in deaths
+    ), deaths
     results = tmp_path / "results"
     code = main(["add-result", str(tmp_path / "run"), "--submission", str(sub), "--results", str(results),
                  "--spec", str(spec), "--sample", "0"])  # fmt: skip
