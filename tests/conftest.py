@@ -49,3 +49,11 @@ def spatial_scene(smoke_spec, cameras):
     )
     yield scene
     scene.close()
+
+
+@pytest.fixture
+def copy(finished, tmp_path):
+    """A copy of the module's `finished` run folder (its own fixture), to edit or resume without touching it."""
+    target = tmp_path / "run"
+    shutil.copytree(finished, target)
+    return target

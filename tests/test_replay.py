@@ -2,7 +2,6 @@
 result resealed with evabench's own functions after outcomes were flipped or actions edited is caught, each
 changed episode named."""
 
-import shutil
 import subprocess
 import sys
 
@@ -25,13 +24,6 @@ def finished(tmp_path_factory):
     out = tmp_path_factory.mktemp("replayed")
     run_benchmark(TINY, GOOD, out)
     return out
-
-
-@pytest.fixture
-def copy(finished, tmp_path):
-    target = tmp_path / "run"
-    shutil.copytree(finished, target)
-    return target
 
 
 def records_of(run):

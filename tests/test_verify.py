@@ -21,13 +21,6 @@ def finished(tmp_path_factory):
     return out
 
 
-@pytest.fixture
-def copy(finished, tmp_path):
-    target = tmp_path / "run"
-    shutil.copytree(finished, target)
-    return target
-
-
 def test_sampled_episodes_reproduce(finished):
     report = verify_run(finished, 6)
     assert report.ok, report.problems
