@@ -28,6 +28,7 @@ from evabench import records as rec
 from evabench import signals
 from evabench import suites as libero_suites
 from evabench.console import Progress, StatusLine
+from evabench.cost import Plan
 from evabench.errors import UserError
 from evabench.search import PlateauStopper, make_optimizer, objective
 from evabench.seeding import derive_rng, derive_seed
@@ -168,22 +169,12 @@ class Campaign:
         chosen = self.spec.variations["rotation"].object
         return libero_suites.task_info(suite, task).target_object if chosen == "auto" else chosen
 
+    def plan(self) -> Plan:
+        """The episodes and policy steps this campaign plans, at most and at least (evabench.cost)."""
+        return Plan.of(self.spec, [(s, t, self.variations_for(s.name, t)) for s, t in self.tasks()])
+
     def upper_bound(self) -> int:
-        p = self.spec.protocol
-        top = p.evaluation_episodes if p.ablation_top_k else 0
-        per_variation = (
-            p.random_episodes
-            + p.optimized.population * p.optimized.generations
-            + p.evaluation_episodes * (1 + len(p.ablation_generations) + len(p.ablation_scale_ratios))
-            + top
-        )
-        for arm in p.ablation_arms:
-            best = p.evaluation_episodes if arm.optimized.optimizer != "random" else 0
-            per_variation += arm.optimized.population * arm.optimized.generations + best + top
-        total = 0
-        for suite, task in self.tasks():
-            total += len(suite.init_states) + per_variation * len(self.variations_for(suite.name, task))
-        return total
+        return self.plan().episodes
 
     def job(
         self, suite, task, variation, phase, index, init, *, generation=None, candidate=None, z=None, arm=None

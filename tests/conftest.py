@@ -1,12 +1,25 @@
 from __future__ import annotations
 
 import shutil
+from pathlib import Path
 
 import pytest
 import yaml
 
 import evabench  # noqa: F401  (chooses MuJoCo's GL backend before any test imports mujoco)
 from tests.helpers import SMOKE, SPECS
+
+
+def pytest_collection_modifyitems(items):
+    """Group the tests for pytest-xdist's `--dist loadgroup` (scripts/test.sh runs one worker per core).
+
+    A test file runs whole on one worker, so its module fixtures (a finished run, a server) are built once;
+    the leaderboard tests share their session fixtures (real runs of the tiny specs) and run as one group.
+    """
+    for item in items:
+        path = Path(item.path)
+        group = "leaderboard" if path.parent.name == "leaderboard" else path.stem
+        item.add_marker(pytest.mark.xdist_group(group))
 
 
 @pytest.fixture(scope="session")

@@ -1,8 +1,10 @@
-"""`evabench validate`, `ls` and `preview`: the specs, what they hold, and what a variation looks like."""
+"""`evabench validate`, `ls`, `plan` and `preview`: the specs, what they hold, what they cost to run, and what a
+variation looks like."""
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -21,6 +23,22 @@ def register(sub) -> None:
     p.add_argument("spec", nargs="?", type=Path, metavar="SPEC", help=f"default: {STANDARD_SPEC}")
     p.add_argument("--suite", help="only this suite")
     p.set_defaults(handler=cmd_ls)
+
+    p = sub.add_parser("plan", help="the episodes, policy steps and hours a spec costs, at most and as recorded")
+    p.add_argument("spec", type=Path, metavar="SPEC")
+    p.add_argument("--only", help="the part of the spec to plan, as for run (suite=...,task=...,variation=...)")
+    p.add_argument("--submission", metavar="NAME", help="compare with its result of this spec under --results")
+    p.add_argument("--results", type=Path, default=Path("leaderboard"), help="filed results (default: leaderboard)")
+    p.add_argument("--run", type=Path, metavar="DIR", help="compare with this run folder (finished or not)")
+    p.add_argument(
+        "--seconds-per-step",
+        type=float,
+        metavar="S",
+        help="the rate to cost at (default: measured from the result or run compared with)",
+    )
+    p.add_argument("--workers", type=int, default=1, help="equal workers sharing the episodes (default 1)")
+    p.add_argument("--price-per-hour", type=float, metavar="P", help="what an hour of one worker's machine costs")
+    p.set_defaults(handler=cmd_plan)
 
     p = sub.add_parser("preview", help="render what the policy would see under a variation")
     p.add_argument("spec", type=Path, metavar="SPEC")
@@ -101,6 +119,103 @@ def _ranges(indices: tuple[int, ...]) -> str:
     if indices == tuple(range(indices[0], indices[0] + len(indices))):
         return f"{indices[0]}-{indices[-1]}" if len(indices) > 1 else str(indices[0])
     return ",".join(map(str, indices))
+
+
+def cmd_plan(args: argparse.Namespace) -> int:
+    from evabench import cost
+    from evabench.run import Campaign, Selection
+    from evabench.spec import load_spec
+
+    spec = load_spec(args.spec)
+    campaign = Campaign(spec, Selection.parse(args.only, spec))
+    campaign.check_selection()
+    plan = campaign.plan()
+    if args.workers < 1:
+        raise UserError(f"--workers must be at least 1 (got {args.workers})")
+    for name in ("seconds_per_step", "price_per_hour"):
+        value = getattr(args, name)
+        if value is not None and not 0 < value < float("inf"):
+            raise UserError(f"--{name.replace('_', '-')} must be a positive number (got {value})")
+    if args.submission and args.run:
+        raise UserError("give --submission or --run, not both")
+    folder, same_spec = _compared_with(args, spec)
+    rows = cost.recorded(_records(folder)) if folder else {}
+    shown = rows if same_spec else None  # another spec's episodes are not this plan's rows: only its rate counts
+
+    print(f"{spec.name} v{spec.version} ({args.spec}), hash {spec.hash[:12]}"
+          + (f", --only {args.only}" if args.only else ""))  # fmt: skip
+    print(f"{plan.tasks} task(s), {plan.searches} searched (task, variation) pair(s); a step is one action of the "
+          "policy (waits not counted)")  # fmt: skip
+    print(f"{'':24s} {'at most':>21s} {'at least':>10s}" + (f"   {'recorded':>21s}" if shown is not None else ""))
+    print(f"{'phase':24s} {'episodes':>10s} {'steps':>10s} {'episodes':>10s}"
+          + (f"   {'episodes':>10s} {'steps':>10s}" if shown is not None else ""))  # fmt: skip
+    totals = cost.Tally(plan.episodes, plan.steps), plan.fewest_episodes, _sum(rows)
+    for row, most in [*plan.most.items(), ("total", totals[0])]:
+        least = plan.least[row].episodes if row != "total" else totals[1]
+        line = f"{row:24s} {most.episodes:>10,d} {most.steps:>10,d} {least:>10,d}"
+        if shown is not None:
+            got = shown.get(row, cost.Tally()) if row != "total" else totals[2]
+            line += f"   {got.episodes:>10,d} {got.steps:>10,d}"
+        print(line)
+    if plan.fewest_episodes < plan.episodes:
+        print("at least: every search stopped by early stopping at its earliest generation")
+
+    recorded = totals[2]
+    rate = args.seconds_per_step or (cost.seconds_per_step(rows) if rows else None)
+    if rate is None:
+        print("time: give --seconds-per-step, or --submission/--run to measure it from a result's records")
+        return 0
+    if args.seconds_per_step:
+        print(f"rate: {rate:.3g} s per policy step (given)")
+    else:
+        of = "" if same_spec else f", a result of another spec ({folder.parent.name})"
+        print(
+            f"rate: {rate:.3g} s per policy step, measured over {folder}'s {recorded.steps:,d} steps{of} "
+            f"({recorded.seconds / 3600:.1f} h of one worker's episode time, resets and drawing included)"
+        )
+    workers = f"{args.workers} workers" if args.workers > 1 else "one worker"
+    most = cost.hours(plan.steps, rate, args.workers)
+    as_recorded = f"; as recorded {recorded.seconds / 3600 / args.workers:,.1f} h" if shown is not None else ""
+    print(f"time at that rate ({workers}): at most {most:,.1f} h{as_recorded}")
+    if args.price_per_hour is not None:
+        price = most * args.workers * args.price_per_hour
+        print(f"cost at {args.price_per_hour:g} per worker-hour: at most {price:,.2f}")
+    return 0
+
+
+def _compared_with(args: argparse.Namespace, spec) -> tuple[Path | None, bool]:
+    """The run or filed result `plan` compares with, and whether it ran this very spec (same hash). A
+    submission without a result of this spec is compared with one of its results of another spec (its rate
+    per step says what the policy's steps cost)."""
+    if args.run:
+        folder = args.run
+        if not (folder / "run.json").is_file():
+            raise UserError(f"{folder} is not a run folder (it has no run.json)")
+    elif args.submission:
+        folder = args.results / spec.name / args.submission
+        if not (folder / "run.json").is_file():
+            filed = sorted(p.parent for p in args.results.glob(f"*/{args.submission}/run.json"))
+            if not filed:
+                raise UserError(f"{args.submission} has no result filed under {args.results}")
+            folder = filed[0]
+    else:
+        return None, False
+    return folder, json.loads((folder / "run.json").read_text()).get("spec_hash") == spec.hash
+
+
+def _records(folder: Path):
+    from evabench.records import read_records
+
+    return read_records(folder / "episodes.jsonl")
+
+
+def _sum(rows):
+    from evabench.cost import Tally
+
+    total = Tally()
+    for t in rows.values():
+        total.add(t.episodes, t.steps, t.seconds)
+    return total
 
 
 def cmd_preview(args: argparse.Namespace) -> int:

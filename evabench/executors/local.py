@@ -12,8 +12,10 @@ from __future__ import annotations
 
 import contextlib
 import multiprocessing
+import multiprocessing.connection
 import signal
 import sys
+import time
 from collections import deque
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -176,7 +178,9 @@ class _Lane(Seat):
         self.future: Future | None = None
 
     def dead(self) -> bool:
-        return self.process.exitcode is not None
+        """Whether its process has ended. Read from the process's sentinel, not its exit code: the pool's own
+        thread reaps a dead worker too, and whichever of two waitpid calls loses sees no exit code yet."""
+        return self.process.exitcode is not None or bool(multiprocessing.connection.wait([self.process.sentinel], 0))
 
     def loaded(self) -> bool:
         """Whether its policy loaded (a process that died before saying so did not)."""
@@ -184,8 +188,10 @@ class _Lane(Seat):
 
     def death(self) -> str:
         """How its process ended, e.g. 'worker process 123 died (SIGKILL)'."""
-        self.process.join(timeout=5.0)  # dead already: reaped at once
-        code = self.process.exitcode
+        self.process.join(timeout=5.0)  # dead already: reaped at once, by this thread or by the pool's
+        deadline = time.monotonic() + 5.0
+        while (code := self.process.exitcode) is None and time.monotonic() < deadline:
+            time.sleep(0.01)  # the pool's thread reaped it and is about to record its status
         if code is None:
             how = "died"
         elif code < 0:

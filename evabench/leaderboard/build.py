@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 import evabench
+from evabench import cost
 from evabench.errors import UserError
 from evabench.feasibility import LABELS_FILE
 from evabench.leaderboard import aggregate as agg
@@ -22,6 +23,7 @@ from evabench.leaderboard import before_after, pages, plots
 from evabench.leaderboard.ablations import ablation_tables, load_paper_ablations
 from evabench.leaderboard.reported import ReportedTable, load_reported
 from evabench.leaderboard.results import REPORTED_FOLDER, Rejected, Result, load_results, load_specs, unusable
+from evabench.run import Campaign
 from evabench.spec import Spec
 
 MARKER = ".evabench-site"
@@ -115,7 +117,7 @@ def site_files(
         partial = [v.block for v in usable if v.result.partial]
         agg.mark_worst(full, columns)  # partial results are never ranked: no bold among or against them
         sections.append({**spec_heading(spec), "blocks": full, "partial": partial, "columns": columns,
-                         "conditions": conditions})  # fmt: skip
+                         "conditions": conditions, "cost": spec_cost(spec, [v.result for v in usable])})  # fmt: skip
         shown += usable
     kept = {id(v.result) for v in shown}
     report.included = [r for r in results if id(r) in kept]  # in the order they were loaded
@@ -212,6 +214,26 @@ def spec_heading(spec: Spec) -> dict[str, Any]:
             for s in sorted(spec.suites, key=lambda s: agg._suite_order(s.name))
         ],
     }  # fmt: skip
+
+
+def spec_cost(spec: Spec, results: list[Result]) -> dict[str, Any]:
+    """What a row of the spec's table costs (evabench.cost): the episodes and policy steps it plans, and what
+    each whole result of it took, at its own measured rate."""
+    plan = Campaign(spec).plan()
+    recorded = []
+    for result in results:
+        rows = cost.recorded(result.records)
+        rate = cost.seconds_per_step(rows)
+        if result.partial or rate is None:
+            continue
+        recorded.append({
+            "display_name": result.submission.display_name,
+            "episodes": sum(t.episodes for t in rows.values()),
+            "steps": sum(t.steps for t in rows.values()),
+            "hours": sum(t.seconds for t in rows.values()) / 3600,
+            "rate": rate,
+        })  # fmt: skip
+    return {"episodes": plan.episodes, "steps": plan.steps, "fewest": plan.fewest_episodes, "recorded": recorded}
 
 
 def verified_block(result: Result) -> agg.Block:
@@ -416,7 +438,7 @@ def spec_views(specs: list[Spec], results: list[Result]) -> list[dict[str, Any]]
             })  # fmt: skip
         views.append({
             **spec_heading(spec), "render_settings": d["render"], "used_by": used.get(spec.hash, []),
-            "variations": variations, "protocol": _flatten(d["protocol"]),
+            "variations": variations, "protocol": _flatten(d["protocol"]), "cost": spec_cost(spec, []),
         })  # fmt: skip
     return views
 

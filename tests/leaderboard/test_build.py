@@ -89,6 +89,28 @@ def test_a_table_has_a_row_for_each_variation_its_spec_has_and_no_other(site):
     assert row_labels(page[page.index('id="policy-table"') :]) == ["Clean"]
 
 
+def test_each_table_says_what_a_row_of_its_spec_costs_and_what_each_result_took(site, results_dir):
+    """The plan's episodes and steps (evabench.cost), and each result's own: counted here from its records."""
+    from evabench.records import read_records
+    from evabench.run import Campaign
+    from evabench.spec import load_spec
+
+    html = (site[0] / "index.html").read_text()
+    for spec_path, results in ((TINY, ["good", "hostile"]), (MINI, ["good"])):
+        spec = load_spec(spec_path)
+        plan = Campaign(spec).plan()
+        section = board(html, board_id(spec_path))
+        line = section[section.index('<p class="cost">') : section.index("</p>", section.index('<p class="cost">'))]
+        assert f"at most {plan.episodes:,} episodes, {plan.steps:,} policy steps" in line
+        for name in results:
+            records = list(read_records(results_dir / spec.name / name / "episodes.jsonl"))
+            steps = sum(r["steps"] for r in records)
+            assert f" {len(records):,} episodes,\n{steps:,} steps, " in line, line
+    about = (site[0] / "about.html").read_text()
+    tiny = Campaign(load_spec(TINY)).plan()
+    assert f'<th scope="row">cost of a row</th><td>at most {tiny.episodes:,} episodes, {tiny.steps:,} policy' in about
+
+
 def test_the_reported_rows_have_their_own_section(site):
     out, _ = site
     html = (out / "index.html").read_text()

@@ -1,0 +1,131 @@
+"""What a spec costs to run: the episodes and policy steps it plans, at most and at least, phase by phase;
+what a result of it recorded; and the hours those steps take at a rate per step, measured from a result's own
+records or given.
+
+"At most" is every search running all its generations and every episode running to its step limit. "At least"
+is every search stopped by early stopping at its earliest generation (episodes still to their limit: a policy
+that succeeds ends its episodes sooner, which only a result can say). The numbers come from the spec alone, so
+`evabench plan` answers before anything runs; a result's records say what a policy actually took.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from typing import Any
+
+from evabench.spec import EarlyStopping, OptimizerSettings, Protocol, Spec, SuiteSettings
+
+
+@dataclass
+class Tally:
+    """Episodes and the policy steps they take (a step is one action the policy chose, waits not counted)."""
+
+    episodes: int = 0
+    steps: int = 0
+    seconds: float = 0.0
+    """Wall-clock seconds (a result's, one worker's time; a plan's are worked out from a rate)."""
+
+    def add(self, episodes: int, steps: int, seconds: float = 0.0) -> None:
+        self.episodes += episodes
+        self.steps += steps
+        self.seconds += seconds
+
+
+def label(phase: str, arm: str | None) -> str:
+    """A row of the cost table: the phase, with the ablation arm it belongs to ('optimized@random')."""
+    return f"{phase}@{arm}" if arm else phase
+
+
+def earliest_generations(settings: OptimizerSettings, stopping: EarlyStopping) -> int:
+    """The fewest generations a search can run: early stopping looks at two windows of generations, and
+    never before its min_generations (evabench.search.PlateauStopper)."""
+    if not stopping.enabled:
+        return settings.generations
+    return min(settings.generations, max(stopping.min_generations, 2 * stopping.window))
+
+
+def search_episodes(protocol: Protocol) -> list[tuple[str, int, int]]:
+    """(row, episodes at most, episodes at least) of one (task, variation): its random episodes, the spec's own
+    search and what measures it, then each ablation arm's search. Mirrors the drivers of evabench.run."""
+    p = protocol
+    n = p.evaluation_episodes
+    rows: list[tuple[str, int, int]] = [("random", p.random_episodes, p.random_episodes)]
+    for arm, settings, stopping in p.searches():
+        most, least = settings.generations, earliest_generations(settings, stopping)
+        rows.append((label("optimized", arm), settings.population * most, settings.population * least))
+        if arm is None and p.ablation_generations:
+            reached = [g for g in p.ablation_generations if g <= most]
+            surely = [g for g in p.ablation_generations if g <= least]
+            rows.append(("ablation-generation", n * len(reached), n * len(surely)))
+        if settings.optimizer != "random":  # random search has no distribution to sample Best from
+            rows.append((label("best", arm), n, n))
+        if arm is None and p.ablation_scale_ratios:
+            rows.append(("ablation-scale", n * len(p.ablation_scale_ratios), n * len(p.ablation_scale_ratios)))
+        if p.ablation_top_k:
+            rows.append((label("top", arm), n, n))
+    return rows
+
+
+@dataclass
+class Plan:
+    """The episodes and policy steps a spec (or the part of it a selection keeps) plans."""
+
+    spec: Spec
+    tasks: int = 0
+    searches: int = 0
+    """(task, variation) pairs searched."""
+    most: dict[str, Tally] = field(default_factory=dict)
+    least: dict[str, Tally] = field(default_factory=dict)
+
+    @classmethod
+    def of(cls, spec: Spec, searched: Iterable[tuple[SuiteSettings, int, list[str]]]) -> Plan:
+        """The plan of `searched`: (suite, task, the variations searched on it), as evabench.run plans them."""
+        plan = cls(spec)
+        rows = search_episodes(spec.protocol)
+        for suite, _task, variations in searched:
+            plan.tasks += 1
+            plan._add("clean", len(suite.init_states), len(suite.init_states), suite.max_steps)
+            for _ in variations:
+                plan.searches += 1
+                for row, most, least in rows:
+                    plan._add(row, most, least, suite.max_steps)
+        return plan
+
+    def _add(self, row: str, most: int, least: int, max_steps: int) -> None:
+        self.most.setdefault(row, Tally()).add(most, most * max_steps)
+        self.least.setdefault(row, Tally()).add(least, least * max_steps)
+
+    @property
+    def episodes(self) -> int:
+        """Episodes at most."""
+        return sum(t.episodes for t in self.most.values())
+
+    @property
+    def steps(self) -> int:
+        """Policy steps at most."""
+        return sum(t.steps for t in self.most.values())
+
+    @property
+    def fewest_episodes(self) -> int:
+        return sum(t.episodes for t in self.least.values())
+
+
+def recorded(records: Iterable[dict[str, Any]]) -> dict[str, Tally]:
+    """What a run's records took, by row of the cost table."""
+    rows: dict[str, Tally] = {}
+    for r in records:
+        rows.setdefault(label(r["phase"], r.get("arm")), Tally()).add(1, r["steps"], r.get("wall_seconds") or 0.0)
+    return rows
+
+
+def seconds_per_step(rows: dict[str, Tally]) -> float | None:
+    """A result's measured rate: its episodes' wall-clock time (scene resets, waits and drawing included) per
+    policy step, one worker's time. None when it recorded no steps."""
+    steps = sum(t.steps for t in rows.values())
+    return sum(t.seconds for t in rows.values()) / steps if steps else None
+
+
+def hours(steps: int, rate: float, workers: int = 1) -> float:
+    """Wall-clock hours for `steps` policy steps at `rate` seconds each, shared by `workers` equal workers."""
+    return steps * rate / 3600 / workers
