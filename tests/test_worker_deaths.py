@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
@@ -196,3 +197,72 @@ def test_an_unreachable_ray_address_gives_up_in_one_line_within_its_timeout(tmp_
         f"error: cannot reach the Ray cluster at 127.0.0.1:{port} within 1 s (Connection refused): is it running "
         "there? (wait longer with --ray-timeout)\n"
     )
+
+
+@pytest.fixture
+def token_cluster(tmp_path):
+    """A real Ray head with token authentication, its own HOME holding its token; stopped with its process
+    group (`ray stop` would stop every Ray cluster on the machine)."""
+    import socket
+
+    home = tmp_path / "head-home"
+    home.mkdir()
+    env = {**os.environ, "HOME": str(home), "RAY_AUTH_MODE": "token"}
+    ray = str(Path(sys.executable).parent / "ray")
+    subprocess.run([ray, "get-auth-token", "--generate"], env=env, check=True, capture_output=True, timeout=60)
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    head = subprocess.Popen(
+        [ray, "start", "--head", f"--port={port}", "--num-cpus=1", "--include-dashboard=false",
+         "--disable-usage-stats", "--block"],
+        env=env, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    try:
+        deadline = time.time() + 120
+        while True:
+            try:
+                socket.create_connection(("127.0.0.1", port), timeout=1).close()
+                break
+            except OSError:
+                assert head.poll() is None and time.time() < deadline, "the Ray head did not start"
+                time.sleep(0.3)
+        yield port, home
+    finally:
+        os.killpg(head.pid, signal.SIGTERM)
+        head.wait(timeout=60)
+
+
+COPY = ("copy the cluster's token (`ray get-auth-token` on its head node) to ~/.ray/auth_token or point "
+        "RAY_AUTH_TOKEN_PATH at it")  # fmt: skip
+
+
+@pytest.mark.slow
+def test_a_refused_ray_authentication_says_in_one_line_what_to_set(token_cluster, tmp_path, monkeypatch):
+    """Against a cluster with token authentication: no token, another token, and authentication turned off here.
+    Ray's own warning (its core writes one to stderr first) is not shown."""
+    port, head_home = token_cluster
+    nobody, stranger = tmp_path / "no-token", tmp_path / "other-token"
+    nobody.mkdir()
+    (stranger / ".ray").mkdir(parents=True)
+    (stranger / ".ray" / "auth_token").write_text("0" * 64)
+    (stranger / ".ray").chmod(0o700)
+    (stranger / ".ray" / "auth_token").chmod(0o600)
+    refused = f"error: the Ray cluster at 127.0.0.1:{port} refused this process's authentication: "
+    cases = [
+        (nobody, {}, f"this process has no token: {COPY}; or, if the cluster runs without token authentication, "
+                     "set RAY_AUTH_MODE=disabled"),
+        (stranger, {}, f"this process's token (~/.ray/auth_token) is not the cluster's: {COPY}; or, if the "
+                       "cluster runs without token authentication, set RAY_AUTH_MODE=disabled"),
+        (nobody, {"RAY_AUTH_MODE": "disabled"}, f"the cluster uses tokens and this process has "
+                                                f"RAY_AUTH_MODE=disabled: unset it and {COPY}"),
+    ]  # fmt: skip
+    monkeypatch.delenv("RAY_AUTH_MODE", raising=False)
+    for n, (home, env, hint) in enumerate(cases):
+        monkeypatch.setenv("HOME", str(home))
+        for name, value in env.items():
+            monkeypatch.setenv(name, value)
+        out = tmp_path / f"run{n}"
+        done = cli_run(GOOD, out, "--executor", "ray", "--ray-address", f"127.0.0.1:{port}", "--ray-timeout", "30")
+        assert (done.returncode, done.stderr) == (2, refused + hint + "\n"), done.stderr
+        assert not out.exists()

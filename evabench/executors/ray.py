@@ -11,8 +11,10 @@ one line.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import sys
+import tempfile
 from collections import deque
 from typing import Any
 
@@ -77,23 +79,67 @@ def wait_for(address: str, timeout: float) -> None:
 
 
 def join(ray, address: str, timeout: float) -> None:
-    """ray.init on the cluster at `address`, in one line if it fails: unreachable, or authentication refused."""
+    """ray.init on the cluster at `address`, in one line if it fails: unreachable, or authentication refused
+    (Ray's core writes its own warning to stderr first; it is kept only when joining succeeds)."""
     wait_for(address, timeout)
     try:
-        ray.init(address=address, include_dashboard=False, log_to_driver=False, configure_logging=False)
+        with _stderr_kept_if_it_succeeds():
+            ray.init(address=address, include_dashboard=False, log_to_driver=False, configure_logging=False)
     except ray.exceptions.AuthenticationError:
-        here = os.environ.get("RAY_AUTH_MODE", "")
-        hint = (
-            "set RAY_AUTH_MODE as the cluster was started (RAY_AUTH_MODE=disabled for one without token authentication)"
-            if here != "disabled"
-            else "the cluster uses token authentication: unset RAY_AUTH_MODE=disabled and copy its token "
-            "(`ray get-auth-token` on the head node) to ~/.ray/auth_token, or point RAY_AUTH_TOKEN_PATH at it"
-        )
-        raise UserError(f"the Ray cluster at {address} refused this process's authentication: {hint}") from None
+        raise UserError(f"the Ray cluster at {address} refused this process's authentication: {auth_hint()}") from None
     except (ConnectionError, RuntimeError, ValueError) as exc:
         from evabench.work import last_line
 
         raise UserError(f"cannot join the Ray cluster at {address}: {last_line(exc)}") from None
+
+
+@contextlib.contextmanager
+def _stderr_kept_if_it_succeeds():
+    """File descriptor 2 (where native code writes) goes to a temporary file; what it holds is written to
+    stderr after the block if the block succeeds, and dropped if it raises."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile() as held:
+        os.dup2(held.fileno(), 2)
+        try:
+            yield
+        except BaseException:
+            os.dup2(saved, 2)
+            raise
+        else:
+            os.dup2(saved, 2)
+            held.seek(0)
+            sys.stderr.flush()
+            os.write(2, held.read())
+        finally:
+            os.close(saved)
+
+
+COPY_TOKEN = (
+    "copy the cluster's token (`ray get-auth-token` on its head node) to ~/.ray/auth_token or point "
+    "RAY_AUTH_TOKEN_PATH at it"
+)
+
+
+def auth_hint() -> str:
+    """What to set after a refused authentication, from what this process has: Ray cannot say whether the
+    cluster wants a token this process lacks, or wants none while this process sends one."""
+    if os.environ.get("RAY_AUTH_MODE", "") == "disabled":
+        return f"the cluster uses tokens and this process has RAY_AUTH_MODE=disabled: unset it and {COPY_TOKEN}"
+    token = token_source()
+    have = f"this process's token ({token}) is not the cluster's" if token else "this process has no token"
+    return f"{have}: {COPY_TOKEN}; or, if the cluster runs without token authentication, set RAY_AUTH_MODE=disabled"
+
+
+def token_source() -> str | None:
+    """Where Ray would read this process's token from (None: nowhere)."""
+    if os.environ.get("RAY_AUTH_TOKEN"):
+        return "RAY_AUTH_TOKEN"
+    path = os.environ.get("RAY_AUTH_TOKEN_PATH")
+    if path:
+        return path if os.path.isfile(path) else None
+    default = os.path.expanduser("~/.ray/auth_token")
+    return "~/.ray/auth_token" if os.path.isfile(default) else None
 
 
 class RayExecutor:
