@@ -22,6 +22,7 @@ import datetime as dt
 import hashlib
 import json
 import os
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -222,7 +223,9 @@ def _resumed(path: Path, failures: dict[str, dict[str, Any]], oracle: dict[str, 
     """The labels already on disk (a torn last line dropped), each checked against this run and this oracle."""
     from evabench.resume import read_for_resume
 
-    done, _ = read_for_resume(path, check_label, "label")
+    done, torn = read_for_resume(path, check_label, "label")
+    if torn:  # said whatever --quiet asks, as a run's resume says it
+        print(f"note: {path}: dropped its torn last line ({torn} bytes): that label is made again", file=sys.stderr)
     for number, line in enumerate(done.values(), start=1):
         problems = label_problems(line, failures, f"{path}:{number}")
         if problems:

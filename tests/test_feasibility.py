@@ -250,9 +250,10 @@ def test_a_killed_labelling_resumes_without_losing_or_repeating_a_label(unlabell
     second = (infeasible / "feasibility.jsonl").read_text().splitlines()[1]
     with path.open("a") as f:
         f.write(second[: len(second) // 2])  # and as if torn while writing the second
-    resumed = subprocess.run([*command[:-1]], cwd=REPO, capture_output=True, text=True)
+    resumed = subprocess.run(command, cwd=REPO, capture_output=True, text=True)  # --quiet: the repair is said
     assert resumed.returncode == 0, resumed.stderr
-    assert "2 failed Best episodes, 1 labelled already" in resumed.stdout
+    torn = len(second) // 2
+    assert resumed.stderr == f"note: {path}: dropped its torn last line ({torn} bytes): that label is made again\n"
     assert comparable(lines(path)) == comparable(lines(infeasible / "feasibility.jsonl"))
     report = _verify(run)
     assert not report.problems
