@@ -18,6 +18,7 @@ import evabench
 from evabench import cost
 from evabench.errors import UserError
 from evabench.feasibility import LABELS_FILE
+from evabench.files import replace_folder
 from evabench.leaderboard import aggregate as agg
 from evabench.leaderboard import before_after, pages, plots
 from evabench.leaderboard.ablations import ablation_tables, load_paper_ablations
@@ -492,16 +493,23 @@ def _text(text: str) -> bytes:
 
 
 def write_site(out: Path, files: dict[str, bytes]) -> None:
+    """The site's files as the folder `out`, in one step: written beside it, then swapped in
+    (files.replace_folder), so a build that is killed or fails part-way leaves the old site whole."""
     if out.exists():
         if not out.is_dir():
             raise UserError(f"--out {out}: not a folder")
         if any(out.iterdir()) and not (out / MARKER).is_file():
             raise UserError(f"--out {out}: not empty and not a site evabench built; choose an empty or new folder")
-        shutil.rmtree(out)
+    new = out.with_name(f".{out.name}.new")
     try:
+        shutil.rmtree(new, ignore_errors=True)  # what a killed build left
         for relative in sorted(files):
-            path = out / relative
+            path = new / relative
             path.parent.mkdir(parents=True, exist_ok=True)
             path.write_bytes(files[relative])
+        replace_folder(new, out)
     except OSError as exc:
-        raise UserError(f"cannot write the site into {out}: {exc.strerror or exc}") from None
+        shutil.rmtree(new, ignore_errors=True)
+        raise UserError(
+            f"cannot write the site into {out}: {exc.strerror or exc}; the site there is as it was"
+        ) from None

@@ -131,6 +131,38 @@ def test_the_build_is_byte_identical(results_dir, site, tmp_path):
         assert (first / relative).read_bytes() == (second / relative).read_bytes(), relative
 
 
+def test_a_build_that_fails_part_way_leaves_the_old_site_whole(results_dir, site, tmp_path, monkeypatch):
+    """The site is written beside the old one and swapped in; a build that fails (a full disk, here at its
+    21st file) leaves the old site byte for byte and nothing beside it, as does a killed build's leftover."""
+    import errno
+    from pathlib import Path
+
+    out = tmp_path / "site"
+    shutil.copytree(site[0], out)
+    before = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    leftover = tmp_path / ".site.new"
+    (leftover / "half").mkdir(parents=True)  # what a killed build leaves
+    original, written = Path.write_bytes, []
+
+    def write_bytes(self, data):
+        if len(written) == 20:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        written.append(self)
+        return original(self, data)
+
+    monkeypatch.setattr(Path, "write_bytes", write_bytes)
+    with pytest.raises(UserError, match=f"cannot write the site into {out}: No space left on device; the site "
+                                        "there is as it was"):  # fmt: skip
+        build_site(results_dir, out, [SPECS])
+    assert {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["site"]
+    monkeypatch.undo()
+    (leftover / "half").mkdir(parents=True)
+    build_site(results_dir, out, [SPECS])
+    assert {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["site"]
+
+
 def test_figures_carry_no_date(site):
     out, _ = site
     svgs = sorted((out / "data" / "tiny" / "good" / "plots").glob("*.svg"))
