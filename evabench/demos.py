@@ -48,6 +48,7 @@ from typing import Any
 import numpy as np
 
 from evabench.errors import UserError
+from evabench.files import write_atomic
 from evabench.policy import PolicyInterface, TaskContext, as_action_chunk, task_context
 from evabench.render import PROFILES, Camera, Drawing
 from evabench.scene import Observation
@@ -402,7 +403,7 @@ def prepare(plan: DemoPlan, folder: Path) -> list[DemoJob]:
                 "use a new folder, or the same options to resume"
             )
     else:
-        plan_path.write_text(json.dumps(wanted, indent=2) + "\n")
+        write_atomic(plan_path, json.dumps(wanted, indent=2) + "\n")
     for stale in (folder / EPISODES_DIR).glob("*.partial"):
         stale.unlink()
     return not_done(plan, folder)

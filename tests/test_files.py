@@ -154,3 +154,64 @@ def new_run_filed(run, tmp_path):
         assert add_result(run, board).returncode == 0
     [target] = list((board / "tiny").iterdir())
     return target
+
+
+#: Every place in evabench/ that opens a file for writing, with why it cannot leave a half-written file where a
+#: reader looks (anything else goes through evabench.files: a temporary beside it, fsynced, renamed over it).
+WRITERS = {
+    ("evabench/records.py", "RecordWriter.__init__"): "appends sealed lines, one write each; resume drops a torn one",
+    ("evabench/resume.py", "read_for_resume"): "cuts off a torn last line in place, after every other line passed",
+    ("evabench/leaderboard/build.py", "write_site"): "writes into a folder beside the site, swapped in whole",
+    ("evabench/demos.py", "write_episode"): "an HDF5 file under a .partial name, renamed into place",
+    ("evabench/demos.py", "merge"): "an HDF5 file under a .partial name, renamed into place",
+    ("evabench/policies/visuomotor/train.py", "_save_atomic"): "torch.save under a .partial name, renamed into place",
+    ("evabench/policies/visuomotor/train.py", "write_log"): "savefig into an atomic_file",
+    ("evabench/cli/specs.py", "cmd_preview"): "the PNG saved into an atomic_file",
+    ("evabench/frames.py", "FilmJob.run_on"): "a PNG into memory",
+    ("evabench/leaderboard/plots.py", "to_svg"): "an SVG into memory",
+    ("evabench/policies/deploy.py", "jpeg_round_trip"): "a JPEG into memory",
+    ("evabench/policies/vlaeval.py", "encode"): "a PNG into memory",
+}
+
+
+def writes_in(path):
+    """(function, line) of each call in a module that writes a file: write_text/write_bytes, open() or h5py.File()
+    with a writing mode, and PIL's save, matplotlib's savefig and torch.save."""
+    import ast
+
+    found = []
+
+    def visit(node, where):
+        for child in ast.iter_child_nodes(node):
+            name = where
+            if isinstance(child, ast.FunctionDef | ast.AsyncFunctionDef | ast.ClassDef):
+                name = f"{where}.{child.name}" if where and isinstance(node, ast.ClassDef) else child.name
+            if isinstance(child, ast.Call):
+                func = child.func
+                called = func.attr if isinstance(func, ast.Attribute) else getattr(func, "id", "")
+                modes = [a.value for a in [*child.args, *(k.value for k in child.keywords)]
+                         if isinstance(a, ast.Constant) and isinstance(a.value, str)]  # fmt: skip
+                writing = any(set(m) & set("wax+") and len(m) <= 3 for m in modes)
+                if called in ("write_text", "write_bytes", "save", "savefig") or (
+                    called in ("open", "File") and writing
+                ):
+                    found.append((where, child.lineno))
+            visit(child, name)
+
+    visit(ast.parse(path.read_text()), "")
+    return found
+
+
+def test_every_file_evabench_writes_is_written_whole_or_not_at_all():
+    seen, unknown = set(), []
+    for path in sorted((REPO / "evabench").rglob("*.py")):
+        module = path.relative_to(REPO).as_posix()
+        if module == "evabench/files.py":  # the atomic writers themselves
+            continue
+        for function, line in writes_in(path):
+            if (module, function) in WRITERS:
+                seen.add((module, function))
+            else:
+                unknown.append(f"{module}:{line} in {function or 'the module'}")
+    assert not unknown, f"written in place (use evabench.files.write_atomic or atomic_file): {unknown}"
+    assert seen == set(WRITERS), f"listed but writing nothing now: {sorted(set(WRITERS) - seen)}"

@@ -219,6 +219,7 @@ def _sum(rows):
 
 
 def cmd_preview(args: argparse.Namespace) -> int:
+    from evabench.files import atomic_file
     from evabench.preview import contact_sheet, preview_frames, random_params
     from evabench.render import Camera
     from evabench.spec import load_spec
@@ -259,7 +260,8 @@ def cmd_preview(args: argparse.Namespace) -> int:
     frames = preview_frames(spec, args.suite, args.task, args.init, args.variation, params, camera)
     image = contact_sheet(frames) if args.random else _single(frames[0])
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    image.save(args.out)
+    with atomic_file(args.out, "wb") as f:  # a PNG whole, or the old file
+        image.save(f, format="PNG")
     for frame in frames:
         print(f"{frame.label}  {frame.applied}" if frame.applied else frame.label)
     print(f"wrote {args.out}")

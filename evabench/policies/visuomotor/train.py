@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from evabench.errors import UserError
+from evabench.files import atomic_file, write_atomic
 from evabench.seeding import derive_rng
 
 WEIGHTS_FILE = "policy.pt"
@@ -306,7 +307,8 @@ def train(
                              "schedule": schedule.state_dict(), "epoch": epoch + 1, "log": log,
                              "data_sha256": data_sha, "train_config": asdict(config)}, checkpoint_path)  # fmt: skip
         write_log(log, out)
-    (out / "train.json").write_text(
+    write_atomic(
+        out / "train.json",
         json.dumps(
             {
                 "data": [str(f) for f in demos.files],
@@ -323,7 +325,7 @@ def train(
             },
             indent=2,
         )
-        + "\n"
+        + "\n",
     )
     write_submission(out, model_config, config)
     return out / WEIGHTS_FILE
@@ -369,7 +371,7 @@ def write_submission(out: Path, model_config, config: TrainConfig) -> Path:
         "notes": f"{SUBMISSION_NOTES} Training seed {config.seed}.",
     }
     path = out / "submission.yaml"
-    path.write_text(yaml.safe_dump(document, sort_keys=False, width=100))
+    write_atomic(path, yaml.safe_dump(document, sort_keys=False, width=100))
     return path
 
 
@@ -413,7 +415,7 @@ def write_log(log: list[dict], out: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    with open(out / LOG_FILE, "w", newline="") as f:
+    with atomic_file(out / LOG_FILE) as f:
         writer = csv.DictWriter(f, fieldnames=list(log[0]))
         writer.writeheader()
         writer.writerows(log)
@@ -428,5 +430,6 @@ def write_log(log: list[dict], out: Path) -> None:
     ax.grid(alpha=0.3)
     fig.tight_layout()
     plt.rcParams["svg.hashsalt"] = "evabench"
-    fig.savefig(out / "loss.svg", metadata={"Date": None})
+    with atomic_file(out / "loss.svg", "wb") as f:
+        fig.savefig(f, format="svg", metadata={"Date": None})
     plt.close(fig)
