@@ -63,6 +63,9 @@ class VerifyReport:
     replay_seconds: float | None = None
     differences: list[str] = field(default_factory=list)
     """Replayed episodes whose outcome differs on this machine's other platform class (not tampering)."""
+    flips: dict[str, list[tuple[bool, bool]]] = field(default_factory=dict)
+    """(recorded success, success now) of each episode whose success differs, by how it was run again
+    ('replayed', 're-run')."""
 
     @property
     def ok(self) -> bool:
@@ -330,6 +333,7 @@ def verify_run(
         report.problems += problems
         if replay:
             report.replayed = rows
+        report.flips["replayed"] = replay_flips(to_replay, rows)
     by_key = {row.key: row for row in rows} if to_replay else {}
     if n <= 0 or report.problems:
         return report
@@ -363,6 +367,8 @@ def verify_run(
                                 "why": why})  # fmt: skip
     finally:
         worker.close()
+    report.flips["re-run"] = [(row["recorded"]["success"], row["again"]["success"]) for row in report.rows
+                              if not row["same"]["success"]]  # fmt: skip
     report.seconds_per_episode = (time.perf_counter() - began) / max(1, len(report.rows))
     # Labels are made after the run, by a command whose machine the summary does not keep: where any of the
     # run's sessions is another CPU's, so may the labelling's have been.
@@ -370,6 +376,38 @@ def verify_run(
                                                outcome_only=report.recorded_cpu is not None)  # fmt: skip
     report.warnings += warnings
     return report
+
+
+def replay_flips(records: list[dict[str, Any]], rows: list[Replayed]) -> list[tuple[bool, bool]]:
+    """(recorded success, replayed success) of each replayed episode whose success differs from its record."""
+    recorded = {r["key"]: r["success"] for r in records}
+    return [
+        (recorded[row.key], row.success) for row in rows if row.success is not None and row.success != recorded[row.key]
+    ]
+
+
+def flip_statement(flips: list[tuple[bool, bool]], how: str) -> str | None:
+    """One line on the episodes whose success changed when run again `how`: how many went each way, and the
+    exact two-sided sign test of that split. Numeric noise tips an episode on the edge either way with about
+    equal odds; a result whose failures were made successes flips one way only. With few flips the test cannot
+    tell, and the line says so by its probability."""
+    if not flips:
+        return None
+    n = len(flips)
+    up = sum(1 for before, now in flips if not before and now)
+    p = min(1.0, 2 * sum(math.comb(n, i) for i in range(min(up, n - up) + 1)) / 2**n)
+    verdict = "consistent with" if p >= FLIP_LEVEL else "not consistent with"
+    return (
+        f"{n} outcome{'s' if n > 1 else ''} {how} differ{'' if n > 1 else 's'} from the record: {up} recorded "
+        f"failure{'s' if up != 1 else ''} succeed{'' if up != 1 else 's'} now, {n - up} recorded "
+        f"success{'es' if n - up != 1 else ''} fail{'' if n - up != 1 else 's'} now; a split at least this "
+        f"uneven has probability {p:.3g} where each flip goes either way with equal odds (two-sided sign test): "
+        f"{verdict} numeric noise at the {FLIP_LEVEL:.0%} level"
+    )
+
+
+FLIP_LEVEL = 0.05
+"""The sign test's level in flip_statement."""
 
 
 def print_report(report: VerifyReport, run: Path) -> None:
@@ -393,6 +431,8 @@ def print_report(report: VerifyReport, run: Path) -> None:
                 f"{mark[s['trajectory']]:>5s}"
             )
         print(f"{len(report.rows)} episodes re-run, {report.seconds_per_episode:.2f} s each")
+        if line := flip_statement(report.flips.get("re-run", []), "re-run"):
+            print(line)
         if report.stochastic:
             print(
                 f"stochastic policy: outcomes agree on {report.agreement:.0%} "
@@ -426,6 +466,8 @@ def print_replay(report: VerifyReport) -> None:
         "recorded outcome"
     )
     print(text + (f" ({'; '.join(notes)})" if notes else ""))
+    if line := flip_statement(report.flips.get("replayed", []), "replayed"):
+        print(line)
 
 
 def _label_key(row) -> str:

@@ -11,7 +11,7 @@ import pytest
 from evabench import records as rec
 from evabench.replay import recorded_actions, replay_records
 from evabench.run import run_benchmark
-from evabench.verify import verify_run
+from evabench.verify import flip_statement, verify_run
 from tests.forgery import reseal
 from tests.helpers import GOOD, REPO, TINY
 
@@ -76,6 +76,26 @@ def test_flipped_outcomes_resealed_are_named_by_replay(copy):
     named = {p.split(": ")[1] for p in report.problems}
     assert named == changed, report.problems
     assert all("its actions give failure at step 6" in p for p in report.problems)
+    assert report.flips["replayed"] == [(True, False)] * 3  # each recorded a success that its actions do not give
+    assert flip_statement(report.flips["replayed"], "replayed").startswith(
+        "3 outcomes replayed differ from the record: 0 recorded failures succeed now, 3 recorded successes fail now"
+    )
+
+
+@pytest.mark.parametrize(
+    "up, down, p, verdict",
+    [(1, 0, 1.0, "consistent with"), (2, 2, 1.0, "consistent with"), (5, 0, 0.0625, "consistent with"),
+     (6, 0, 0.03125, "not consistent with"), (0, 7, 0.015625, "not consistent with"), (9, 3, 0.146, "consistent with")],
+)  # fmt: skip
+def test_outcome_flips_are_counted_each_way_with_the_exact_sign_test(up, down, p, verdict):
+    """p = P(a split at least as uneven | each flip either way at 1/2), summed from the binomial here: 9 to 3 is
+    2 * (1 + 12 + 66 + 220) / 4096 = 0.146."""
+    flips = [(False, True)] * up + [(True, False)] * down
+    line = flip_statement(flips, "re-run")
+    assert f": {up} recorded failure" in line and f", {down} recorded success" in line
+    assert f"has probability {p:.3g} where each flip" in line
+    assert line.endswith(f": {verdict} numeric noise at the 5% level")
+    assert flip_statement([], "re-run") is None
 
 
 def test_edited_actions_resealed_are_named_by_replay(copy):

@@ -27,6 +27,7 @@ from pathlib import Path
 
 from evabench.leaderboard.results import Result, check_result
 from evabench.replay import Replayed, replay_records
+from evabench.verify import flip_statement, other_cpu, replay_findings, replay_flips
 
 
 @dataclass
@@ -41,6 +42,8 @@ class FiledCheck:
     replayed: list[Replayed] = field(default_factory=list)
     recorded_elsewhere: str | None = None
     """The CPU the result was recorded on, where it is not this machine's (then paths are not compared)."""
+    flips: list[tuple[bool, bool]] = field(default_factory=list)
+    """(recorded success, replayed success) of each episode whose success differs (verify.replay_flips)."""
 
     @property
     def ok(self) -> bool:
@@ -49,7 +52,6 @@ class FiledCheck:
 
 def check_filed(folder: Path, specs: dict, *, partial: bool = False, workers: int | None = None) -> FiledCheck:
     """Every check a filed result must pass, replay of each episode included (see the module docstring)."""
-    from evabench.verify import other_cpu, replay_findings
 
     check = FiledCheck(folder)
     result, problems = check_result(folder, specs)
@@ -66,6 +68,7 @@ def check_filed(folder: Path, specs: dict, *, partial: bool = False, workers: in
     check.recorded_elsewhere = other_cpu(result.summary)
     check.replayed = replay_records(result.spec.source, result.records, workers=workers)
     found, check.differences = replay_findings(check.replayed, check.recorded_elsewhere is None)
+    check.flips = replay_flips(result.records, check.replayed)
     check.problems += found
     unreplayable = [r.key for r in check.replayed if not r.replayable]
     if unreplayable:
@@ -93,5 +96,7 @@ def print_check(check: FiledCheck) -> None:
             worst = max((r.path_mm for r in replayable if r.path_mm is not None), default=0.0)
             line += f" (recorded on '{check.recorded_elsewhere}': paths up to {worst:g} mm apart here)"
         print(line)
+        if statement := flip_statement(check.flips, "replayed"):
+            print(statement)
     verdict = "accepted" if check.ok else "NOT accepted"
     print(f"{check.folder}: {verdict}")
