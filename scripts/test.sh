@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Set up (if needed) and run the whole test suite, slow tests included, after lint.
+# Set up (if needed) and run the whole test suite, slow tests included, after lint, on every core.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
@@ -7,4 +7,6 @@ bash scripts/setup_browser.sh   # Debian's chromium, for the site's browser test
 export MUJOCO_GL=${MUJOCO_GL:-egl}
 .venv/bin/ruff check .
 .venv/bin/ruff format --check .
-.venv/bin/python -m pytest "$@"
+# One test worker per core (EVABENCH_TEST_WORKERS to choose; 0 runs in this process), each test file whole on one
+# worker, the leaderboard tests together (tests/conftest.py): the episodes of one test leave a core idle.
+.venv/bin/python -m pytest -n "${EVABENCH_TEST_WORKERS:-auto}" --dist loadgroup "$@"
