@@ -155,7 +155,14 @@ class RayExecutor:
             if address:
                 join(ray, address, timeout)
             else:
-                ray.init(include_dashboard=False, log_to_driver=False, configure_logging=False, num_cpus=workers)
+                # "local": a cluster of its own, never one that `ray start` left running on this machine
+                ray.init(
+                    address="local",
+                    include_dashboard=False,
+                    log_to_driver=False,
+                    configure_logging=False,
+                    num_cpus=workers,
+                )
         self.config = config
         self.actor_class = ray.remote(num_cpus=1, max_restarts=0)(_ActorWorker)
         self.workers_here = workers if self.owns_cluster else 1  # on a cluster of its own, all on this machine
