@@ -33,6 +33,9 @@ MAX_BYTES = 256 * 1024
 MAX_DEPTH = 32
 #: Longest integer literal (a seed has 10 digits).
 MAX_INT_DIGITS = 40
+#: Longest list (LIBERO's largest suite has 90 tasks, a task 50 init states). Checking that a list's items are
+#: distinct is quadratic for mappings: 5,000 of them took the schema a minute.
+MAX_ITEMS = 1000
 
 _STR = "tag:yaml.org,2002:str"
 _INT = "tag:yaml.org,2002:int"
@@ -53,8 +56,8 @@ def _at(mark: Any) -> str:
 class _StrictLoader(yaml.SafeLoader):
     """The safe loader, refusing what no spec needs and what could make loading or reporting blow up:
     anchors and aliases (an alias bomb expands to gigabytes), nesting deeper than MAX_DEPTH (Python's
-    recursion limit), duplicate keys (the last would silently win), keys that are not strings, and
-    integers longer than MAX_INT_DIGITS digits. Each refusal names the field path and the line."""
+    recursion limit), lists longer than MAX_ITEMS, duplicate keys (the last would silently win), keys that are
+    not strings, and integers longer than MAX_INT_DIGITS digits. Each refusal names the field path and the line."""
 
     def __init__(self, stream: str):
         super().__init__(stream)
@@ -81,6 +84,12 @@ class _StrictLoader(yaml.SafeLoader):
             self.refuse(f"an integer of {len(node.value)} digits is too long{_at(node.start_mark)}")
         if part is not None:
             self.parts.pop()
+        return node
+
+    def compose_sequence_node(self, anchor: Any) -> Any:
+        node = super().compose_sequence_node(anchor)
+        if len(node.value) > MAX_ITEMS:
+            self.refuse(f"a list of {len(node.value)} items is too long (at most {MAX_ITEMS}){_at(node.start_mark)}")
         return node
 
     def compose_mapping_node(self, anchor: Any) -> Any:

@@ -24,6 +24,7 @@ import pytest
 import yaml
 
 from evabench.errors import SpecError
+from evabench.validation import MAX_ITEMS
 from tests.helpers import REPO, SPECS
 
 SEED = 20261216
@@ -37,7 +38,7 @@ SPEC_FILES = sorted(SPECS.glob("*.yaml"))
 SUBMISSION_FILES = sorted((REPO / "submissions").glob("*/submission.yaml"))
 KINDS = (
     "non_finite", "huge_string", "deep", "wrong_type", "alias_bomb", "duplicate_key", "non_string_key", "huge_int",
-    "long_list",
+    "long_list", "too_long_list",
 )  # fmt: skip
 PER_DOCUMENT = 2
 """Fields mutated per (document, kind)."""
@@ -116,7 +117,9 @@ def mutate(raw: dict[str, Any], target: tuple[Any, ...], kind: str, rng: np.rand
     elif kind == "huge_int":
         parent[last] = 10**60
     elif kind == "long_list":  # a problem for each item, where the field is a list
-        parent[last] = [{"bad": i} for i in range(5000)]
+        parent[last] = [{"bad": i} for i in range(MAX_ITEMS)]
+    elif kind == "too_long_list":  # refused as it is read: one line
+        parent[last] = [{"bad": i} for i in range(MAX_ITEMS + 1)]
     elif kind in ("deep", "alias_bomb"):
         parent[last] = PLACEHOLDER
         replace[PLACEHOLDER] = DEEP if kind == "deep" else ALIAS_BOMB
