@@ -9,17 +9,32 @@ import yaml
 import evabench  # noqa: F401  (chooses MuJoCo's GL backend before any test imports mujoco)
 from tests.helpers import SMOKE, SPECS
 
+#: The test files that take longest, longest first: the seconds each took in a full run on 2 cores with 2 test
+#: workers (2026-12-21: test_run 734, test_committed_results 652, test_check_result 581, the leaderboard tests 516,
+#: test_verify 373, test_resume 349, test_feasibility 324, test_files 266, test_vlaeval 248, test_signals 218; the
+#: rest under 190 each). Run first, so that no long file starts when the other worker is nearly done.
+LONGEST_FIRST = (
+    "test_check_result", "test_run", "test_committed_results", "leaderboard", "test_verify", "test_resume",
+    "test_feasibility", "test_files", "test_vlaeval", "test_signals", "test_full_disk", "test_batching",
+    "test_deploy_http", "test_replay", "test_reproducibility", "test_culling", "test_worker_deaths", "test_demos",
+)  # fmt: skip
+
 
 def pytest_collection_modifyitems(items):
-    """Group the tests for pytest-xdist's `--dist loadgroup` (scripts/test.sh runs one worker per core).
+    """Group the tests for pytest-xdist's `--dist loadgroup` (scripts/test.sh runs one worker per core), and
+    order the groups longest first (with `--no-loadscope-reorder`, a free worker takes the next group).
 
     A test file runs whole on one worker, so its module fixtures (a finished run, a server) are built once;
     the leaderboard tests share their session fixtures (real runs of the tiny specs) and run as one group.
     """
+    rank = {group: n for n, group in enumerate(LONGEST_FIRST)}
+    groups = {}
     for item in items:
         path = Path(item.path)
-        group = "leaderboard" if path.parent.name == "leaderboard" else path.stem
-        item.add_marker(pytest.mark.xdist_group(group))
+        groups[item] = "leaderboard" if path.parent.name == "leaderboard" else path.stem
+        item.add_marker(pytest.mark.xdist_group(groups[item]))
+    order = {item: n for n, item in enumerate(items)}
+    items.sort(key=lambda item: (rank.get(groups[item], len(rank)), order[item]))
 
 
 @pytest.fixture(scope="session")
