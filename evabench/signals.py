@@ -2,7 +2,7 @@
 
 SIGTERM (a scheduler's stop, a container's, CI's timeout) is raised in the main
 process as Ctrl-C is, as a KeyboardInterrupt (`Terminated`), so one path stops
-both. Worker processes start with SIGINT ignored (`sigint_ignored_by_children`), so Ctrl-C
+both. Worker processes start with SIGINT blocked (`sigint_ignored_by_children`), so Ctrl-C
 at a terminal, which reaches the whole process group, is answered by the main
 process alone, which then stops its workers; SIGTERM to the group ends each
 worker quietly (its default action), and the main process stops the rest.
@@ -78,18 +78,20 @@ _STOPS = (signal.SIGINT, signal.SIGTERM)
 
 @contextlib.contextmanager
 def sigint_ignored_by_children() -> Iterator[None]:
-    """Processes started within the block ignore SIGINT for life.
+    """Processes started within the block never receive SIGINT; one that reaches this process meanwhile is
+    raised after the block (as `deferred` raises it), not lost.
 
-    SIGINT is ignored here meanwhile (in the main thread; elsewhere nothing changes): an ignored signal stays
-    ignored across exec, and Python leaves an ignored SIGINT ignored at start-up, so such a worker never raises
-    KeyboardInterrupt, not even while it imports. The block only starts processes (milliseconds); a Ctrl-C
-    within it is lost, and the next one stops the command.
+    SIGINT is blocked in the main thread meanwhile: a blocked signal stays blocked across fork and exec, and
+    Python does not unblock it at start-up, so such a worker never raises KeyboardInterrupt, not even while
+    it imports. A Ctrl-C then reaches this process through another thread, or once the block ends, and is
+    raised after it.
     """
     if not _main_thread():
         yield
         return
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, previous)
+    with deferred():
+        before = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+        try:
+            yield
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, before)

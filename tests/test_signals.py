@@ -62,3 +62,33 @@ def test_a_signal_stops_the_run_in_one_line_and_it_resumes(uninterrupted, tmp_pa
     keys = [r["key"] for r in rec.read_records(out / "episodes.jsonl")]
     assert before < len(keys) == len(set(keys)) == 20
     assert comparable(out / "episodes.jsonl") == comparable(uninterrupted / "episodes.jsonl")
+
+
+def test_a_ctrl_c_while_workers_start_is_raised_after_and_the_workers_never_receive_it():
+    """What local worker processes are started within (signals.sigint_ignored_by_children): a SIGINT that
+    arrives meanwhile is raised once the block ends (it used to be lost), and the process started in it has
+    SIGINT blocked for life, so a Ctrl-C to the group does not reach it."""
+    import re
+    from pathlib import Path
+
+    from evabench.signals import sigint_ignored_by_children
+
+    finished = False
+    with pytest.raises(KeyboardInterrupt), sigint_ignored_by_children():
+        child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+        os.kill(os.getpid(), signal.SIGINT)  # Ctrl-C while it starts
+        time.sleep(0.3)  # held, not raised in here
+        finished = True
+    assert finished
+    try:
+        time.sleep(1.0)  # the child is running Python by now
+        status = Path(f"/proc/{child.pid}/status").read_text()
+        blocked = int(re.search(r"SigBlk:\s*([0-9a-f]+)", status).group(1), 16)
+        assert blocked & (1 << (signal.SIGINT - 1)), status
+        os.kill(child.pid, signal.SIGINT)
+        time.sleep(0.5)
+        assert child.poll() is None  # not interrupted
+    finally:
+        child.kill()
+        child.wait()
+    assert signal.pthread_sigmask(signal.SIG_BLOCK, set()) == set()  # this process's mask as it was
