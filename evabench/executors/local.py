@@ -149,8 +149,8 @@ INTERRUPTED_CLOSE_TIMEOUT = 5.0
 
 
 class _WorkerProcess(multiprocessing.context.SpawnProcess):
-    """A spawned worker that ignores SIGINT for life: Ctrl-C, which reaches the whole process group, is the
-    main process's to answer (see evabench.signals)."""
+    """A spawned worker that never receives SIGINT (it starts with it blocked): Ctrl-C, which reaches the whole
+    process group, is the main process's to answer (see evabench.signals)."""
 
     def start(self) -> None:
         with sigint_ignored_by_children():
