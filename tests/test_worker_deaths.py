@@ -2,6 +2,7 @@
 in one line; a policy that fails to start stops the run before any episode, in the same one line whatever the
 executor and worker count; a slow load says that it is loading."""
 
+import multiprocessing.connection
 import os
 import re
 import signal
@@ -44,6 +45,11 @@ def kill_idle_worker_after(monkeypatch, executor_class, episodes, pid_of):
             assert idle, "no worker idle here"
             pid = pid_of(self, idle[0])
             os.kill(pid, signal.SIGKILL)
+            lane_process = getattr(idle[0], "process", None)
+            if lane_process is not None:
+                # Gone means every thread gone: its thread-group leader shows as a zombie while the others
+                # still exit, and until they have, its pipe (the sentinel) stays open and waitpid waits.
+                assert multiprocessing.connection.wait([lane_process.sentinel], 60), "the worker did not die"
             while alive(pid):
                 time.sleep(0.05)
             killed.append(pid)
