@@ -1,10 +1,11 @@
 """What several test files share: the repository's paths, the tiny spec and the toy submission most tests run,
-records compared without their timings, and stopping server processes. Fixtures stay in conftest.py; a test
+records compared without their timings, a free port, and stopping server processes. Fixtures stay in conftest.py; a test
 file imports from here, never from conftest or from another test file."""
 
 from __future__ import annotations
 
 import signal
+import socket
 import subprocess
 import time
 from pathlib import Path
@@ -21,6 +22,13 @@ TINY = REPO / "tests" / "specs" / "tiny.yaml"
 """A minimal protocol: one task, two init states, a few six-step episodes per phase."""
 GOOD = REPO / "tests" / "plugins" / "submissions" / "good"
 """A fast, state-only, deterministic toy submission."""
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that nothing listens on (as of now)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
 
 
 def comparable(path: Path) -> list[dict]:

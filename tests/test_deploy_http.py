@@ -4,7 +4,6 @@ import http.client
 import os
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -22,7 +21,7 @@ from evabench.policies.remote import RemoteConnectionError, RemoteServerError, R
 from evabench.policy import load_policy, task_context
 from evabench.render import Camera, Drawing
 from evabench.scene import LiberoScene, Observation
-from tests.helpers import REPO, freeze, kill
+from tests.helpers import REPO, free_port, freeze, kill
 
 EXAMPLE = REPO / "examples" / "http-deploy"
 MINI_SMOKE = REPO / "tests" / "specs" / "mini-smoke.yaml"
@@ -502,9 +501,7 @@ def test_a_kept_alive_connection_the_server_closed_is_reopened_at_once(tmp_path)
 
 
 def test_nothing_listening_fails_fast_with_the_address():
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    port = free_port()
     began = time.monotonic()
     message = rf"cannot connect to the deploy server at http://127.0.0.1:{port}/act \(2 attempt\(s\), 3 s each\)"
     with pytest.raises(RemoteConnectionError, match=message):

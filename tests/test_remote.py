@@ -29,7 +29,7 @@ from evabench.render import Camera, Drawing
 from evabench.scene import LiberoScene, Observation
 from evabench.serve import PolicyServer, as_image, proprio_from_state
 from evabench.submission import load_submission
-from tests.helpers import REPO, freeze, kill
+from tests.helpers import REPO, free_port, freeze, kill
 
 TOY = REPO / "tests" / "plugins" / "toy_camera"
 GOOD = REPO / "tests" / "plugins" / "submissions" / "good"
@@ -520,11 +520,7 @@ def test_a_frozen_server_times_out_instead_of_hanging():
 
 
 def test_nothing_listening_fails_fast_with_the_address():
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    port = free_port()
     with pytest.raises(RemoteConnectionError, match=f"cannot connect to the policy server at ws://127.0.0.1:{port}"):
         RemotePolicy(port=port, **FAST)
 

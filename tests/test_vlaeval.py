@@ -13,7 +13,6 @@ import json
 import os
 import py_compile
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -33,7 +32,7 @@ from evabench.policy import task_context
 from evabench.render import Camera, Drawing
 from evabench.run import run_benchmark
 from evabench.scene import LiberoScene
-from tests.helpers import REPO, freeze, kill
+from tests.helpers import REPO, free_port, freeze, kill
 from tests.plugins.stateful import StatefulPolicy
 from tests.plugins.toy_policies import ToyCameraPolicy
 from tests.test_remote import fake_observation
@@ -146,12 +145,6 @@ handle = serve_background(Served(), host="127.0.0.1", port=config.get("port", 0)
 print("listening", handle.port, flush=True)
 threading.Event().wait()
 '''
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class Server:

@@ -15,7 +15,7 @@ import pytest
 
 from evabench import records as rec
 from evabench.run import run_benchmark
-from tests.helpers import GOOD, REPO, TINY, comparable
+from tests.helpers import GOOD, REPO, TINY, comparable, free_port
 from tests.test_resume import alive
 from tests.test_signals import uninterrupted  # noqa: F401 (a fixture: the undisturbed run of variation=patch)
 
@@ -191,11 +191,7 @@ def test_a_result_whose_every_episode_killed_its_workers_is_not_filed(tmp_path, 
 
 
 def test_an_unreachable_ray_address_gives_up_in_one_line_within_its_timeout(tmp_path):
-    import socket
-
-    with socket.socket() as s:  # a port nothing listens on
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    port = free_port()
     done = cli_run(GOOD, tmp_path / "run", "--executor", "ray", "--workers", "2",
                    "--ray-address", f"127.0.0.1:{port}", "--ray-timeout", "1")  # fmt: skip
     assert done.returncode == 2 and not (tmp_path / "run").exists()
@@ -216,9 +212,7 @@ def token_cluster(tmp_path):
     env = {**os.environ, "HOME": str(home), "RAY_AUTH_MODE": "token"}
     ray = str(Path(sys.executable).parent / "ray")
     subprocess.run([ray, "get-auth-token", "--generate"], env=env, check=True, capture_output=True, timeout=60)
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    port = free_port()
     head = subprocess.Popen(
         [ray, "start", "--head", f"--port={port}", "--num-cpus=1", "--include-dashboard=false",
          "--disable-usage-stats", "--block"],
