@@ -99,16 +99,24 @@ class Plan:
     @property
     def episodes(self) -> int:
         """Episodes at most."""
-        return sum(t.episodes for t in self.most.values())
+        return total(self.most).episodes
 
     @property
     def steps(self) -> int:
         """Policy steps at most."""
-        return sum(t.steps for t in self.most.values())
+        return total(self.most).steps
 
     @property
     def fewest_episodes(self) -> int:
-        return sum(t.episodes for t in self.least.values())
+        return total(self.least).episodes
+
+
+def total(rows: dict[str, Tally]) -> Tally:
+    """The rows of a cost table added up."""
+    out = Tally()
+    for t in rows.values():
+        out.add(t.episodes, t.steps, t.seconds)
+    return out
 
 
 def recorded(records: Iterable[dict[str, Any]]) -> dict[str, Tally]:
@@ -122,8 +130,8 @@ def recorded(records: Iterable[dict[str, Any]]) -> dict[str, Tally]:
 def seconds_per_step(rows: dict[str, Tally]) -> float | None:
     """A result's measured rate: its episodes' wall-clock time (scene resets, waits and drawing included) per
     policy step, one worker's time. None when it recorded no steps."""
-    steps = sum(t.steps for t in rows.values())
-    return sum(t.seconds for t in rows.values()) / steps if steps else None
+    whole = total(rows)
+    return whole.seconds / whole.steps if whole.steps else None
 
 
 def hours(steps: int, rate: float, workers: int = 1) -> float:

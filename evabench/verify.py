@@ -386,6 +386,10 @@ def replay_flips(records: list[dict[str, Any]], rows: list[Replayed]) -> list[tu
     ]
 
 
+FLIP_LEVEL = 0.05
+"""The sign test's level in flip_statement."""
+
+
 def flip_statement(flips: list[tuple[bool, bool]], how: str) -> str | None:
     """One line on the episodes whose success changed when run again `how`: how many went each way, and the
     exact two-sided sign test of that split. Numeric noise tips an episode on the edge either way with about
@@ -404,10 +408,6 @@ def flip_statement(flips: list[tuple[bool, bool]], how: str) -> str | None:
         f"uneven has probability {p:.3g} where each flip goes either way with equal odds (two-sided sign test): "
         f"{verdict} numeric noise at the {FLIP_LEVEL:.0%} level"
     )
-
-
-FLIP_LEVEL = 0.05
-"""The sign test's level in flip_statement."""
 
 
 def print_report(report: VerifyReport, run: Path) -> None:

@@ -149,7 +149,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
     print(f"{'':24s} {'at most':>21s} {'at least':>10s}" + (f"   {'recorded':>21s}" if shown is not None else ""))
     print(f"{'phase':24s} {'episodes':>10s} {'steps':>10s} {'episodes':>10s}"
           + (f"   {'episodes':>10s} {'steps':>10s}" if shown is not None else ""))  # fmt: skip
-    totals = cost.Tally(plan.episodes, plan.steps), plan.fewest_episodes, _sum(rows)
+    totals = cost.Tally(plan.episodes, plan.steps), plan.fewest_episodes, cost.total(rows)
     for row, most in [*plan.most.items(), ("total", totals[0])]:
         least = plan.least[row].episodes if row != "total" else totals[1]
         line = f"{row:24s} {most.episodes:>10,d} {most.steps:>10,d} {least:>10,d}"
@@ -207,15 +207,6 @@ def _records(folder: Path):
     from evabench.records import read_records
 
     return read_records(folder / "episodes.jsonl")
-
-
-def _sum(rows):
-    from evabench.cost import Tally
-
-    total = Tally()
-    for t in rows.values():
-        total.add(t.episodes, t.steps, t.seconds)
-    return total
 
 
 def cmd_preview(args: argparse.Namespace) -> int:

@@ -223,17 +223,14 @@ def spec_cost(spec: Spec, results: list[Result]) -> dict[str, Any]:
     plan = Campaign(spec).plan()
     recorded = []
     for result in results:
-        rows = cost.recorded(result.records)
-        rate = cost.seconds_per_step(rows)
-        if result.partial or rate is None:
+        if result.partial:
             continue
-        recorded.append({
-            "display_name": result.submission.display_name,
-            "episodes": sum(t.episodes for t in rows.values()),
-            "steps": sum(t.steps for t in rows.values()),
-            "hours": sum(t.seconds for t in rows.values()) / 3600,
-            "rate": rate,
-        })  # fmt: skip
+        rows = cost.recorded(result.records)
+        whole, rate = cost.total(rows), cost.seconds_per_step(rows)
+        if rate is None:
+            continue
+        recorded.append({"display_name": result.submission.display_name, "episodes": whole.episodes,
+                         "steps": whole.steps, "hours": whole.seconds / 3600, "rate": rate})  # fmt: skip
     return {"episodes": plan.episodes, "steps": plan.steps, "fewest": plan.fewest_episodes, "recorded": recorded}
 
 

@@ -52,7 +52,6 @@ class FiledCheck:
 
 def check_filed(folder: Path, specs: dict, *, partial: bool = False, workers: int | None = None) -> FiledCheck:
     """Every check a filed result must pass, replay of each episode included (see the module docstring)."""
-
     check = FiledCheck(folder)
     result, problems = check_result(folder, specs)
     if result is None:
