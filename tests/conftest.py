@@ -7,17 +7,7 @@ import pytest
 import yaml
 
 import evabench  # noqa: F401  (chooses MuJoCo's GL backend before any test imports mujoco)
-from tests.helpers import SMOKE, SPECS
-
-#: The test files that take longest, longest first: the seconds each took in a full run on 2 cores with 2 test
-#: workers (2026-12-21: test_run 734, test_committed_results 652, test_check_result 581, the leaderboard tests 516,
-#: test_verify 373, test_resume 349, test_feasibility 324, test_files 266, test_vlaeval 248, test_signals 218; the
-#: rest under 190 each). Run first, so that no long file starts when the other worker is nearly done.
-LONGEST_FIRST = (
-    "test_check_result", "test_run", "test_committed_results", "leaderboard", "test_verify", "test_resume",
-    "test_feasibility", "test_files", "test_vlaeval", "test_signals", "test_full_disk", "test_batching",
-    "test_deploy_http", "test_replay", "test_reproducibility", "test_culling", "test_worker_deaths", "test_demos",
-)  # fmt: skip
+from tests.helpers import LONGEST_FIRST, SMOKE, SPECS
 
 
 def pytest_collection_modifyitems(items):

@@ -1,6 +1,7 @@
 """What several test files share: the repository's paths, the tiny spec and the toy submission most tests run,
-records compared without their timings, a free port, and stopping server processes. Fixtures stay in conftest.py; a test
-file imports from here, never from conftest or from another test file."""
+records compared without their timings, the order test files run in, a free port, and stopping server
+processes. Fixtures stay in conftest.py; a test file imports from here, never from conftest or from another test
+file."""
 
 from __future__ import annotations
 
@@ -22,6 +23,17 @@ TINY = REPO / "tests" / "specs" / "tiny.yaml"
 """A minimal protocol: one task, two init states, a few six-step episodes per phase."""
 GOOD = REPO / "tests" / "plugins" / "submissions" / "good"
 """A fast, state-only, deterministic toy submission."""
+
+
+#: The test files that take longest, longest first: the seconds each took in a full run on 2 cores with 2 test
+#: workers (2026-12-21: test_run 734, test_committed_results 652, test_check_result 581, the leaderboard tests 516,
+#: test_verify 373, test_resume 349, test_feasibility 324, test_files 266, test_vlaeval 248, test_signals 218; the
+#: rest under 190 each). Run first, so that no long file starts when the other worker is nearly done.
+LONGEST_FIRST = (
+    "test_check_result", "test_run", "test_committed_results", "leaderboard", "test_verify", "test_resume",
+    "test_feasibility", "test_files", "test_vlaeval", "test_signals", "test_full_disk", "test_batching",
+    "test_deploy_http", "test_replay", "test_reproducibility", "test_culling", "test_worker_deaths", "test_demos",
+)  # fmt: skip
 
 
 def free_port() -> int:

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.helpers import REPO
+from tests.helpers import LONGEST_FIRST, REPO
 
 README = REPO / "README.md"
 PAGES = [README, *sorted((REPO / "docs").rglob("*.md"))]
@@ -176,3 +176,28 @@ def test_the_readmes_policy_example_loads_as_a_policy(tmp_path):
     loaded = load_policy("policy.py:MyPolicy", base=tmp_path)
     assert [c.name for c in loaded.policy.interface.cameras] == ["agentview"]
     assert as_action_chunk(loaded.policy.act(None)).shape == (1, 7)
+
+
+def test_the_test_command_runs_each_file_whole_on_one_of_a_worker_per_core(request):
+    """README: the tests run on every core, each test file on one worker, EVABENCH_TEST_WORKERS choosing how many.
+    scripts/test.sh asks pytest-xdist for that, and tests/conftest.py groups every test by its file (the
+    leaderboard tests as one group) and puts the longest files first, which --no-loadscope-reorder keeps: the
+    whole suite's collection, in a pytest of its own, lists them in that order."""
+    import itertools
+    import subprocess
+    import sys
+
+    script = (REPO / "scripts" / "test.sh").read_text()
+    assert re.search(r'pytest -n "\$\{EVABENCH_TEST_WORKERS:-auto\}" --dist loadgroup --no-loadscope-reorder', script)
+
+    def group(path: Path) -> str:
+        return "leaderboard" if path.parent.name == "leaderboard" else path.stem
+
+    for item in request.session.items:
+        assert [m.args for m in item.iter_markers("xdist_group")] == [(group(Path(item.path)),)], item.nodeid
+    listed = subprocess.run([sys.executable, "-m", "pytest", "--collect-only", "-q", "-p", "no:cacheprovider"],
+                            cwd=REPO, capture_output=True, text=True, timeout=300)  # fmt: skip
+    in_order = [group(Path(line.split("::")[0])) for line in listed.stdout.splitlines() if "::" in line]
+    groups = [g for g, _ in itertools.groupby(in_order)]
+    assert len(groups) == len(set(groups)) > len(LONGEST_FIRST), listed.stdout[-2000:] + listed.stderr[-2000:]
+    assert groups[: len(LONGEST_FIRST)] == list(LONGEST_FIRST)  # each group's tests together, the longest first
