@@ -9,6 +9,13 @@
 #   SEED=1 WORK=data/vm-seed1 scripts/train_visuomotor.sh
 #   SUITE=libero_spatial PROFILE=fast WORK=data/visuomotor-spatial NAME=visuomotor-spatial \
 #     scripts/train_visuomotor.sh             # the ablation spec's reference (eva-libero-ablations)
+#   SUITE="libero_spatial libero_object libero_goal libero_10" PROFILE=fast DAGGER_STEPS= HIDDEN=512 \
+#     WORK=data/visuomotor-libero NAME=visuomotor-libero scripts/train_visuomotor.sh
+#                                             # one policy for all four suites (eva-libero-lite-4suites)
+#
+# SUITE may name several suites: each gets its own demonstration and DAgger
+# folders (demos-SUITE, daggerN-SUITE) and one policy is trained on all of them.
+# An empty DAGGER_STEPS lets each DAgger episode run to its suite's step limit.
 #
 # On this 2-core CPU it takes hours; the README lists each stage's measured time.
 set -euo pipefail
@@ -24,31 +31,45 @@ DEMO_INITS=${DEMO_INITS:-10-39}      # 0-9 and 40-49 stay unseen: eva-libero-lit
 DAGGER_INITS=${DAGGER_INITS:-10-19}
 DAGGER_ROUNDS=${DAGGER_ROUNDS:-1}
 DAGGER_BETA=${DAGGER_BETA:-0}
-DAGGER_STEPS=${DAGGER_STEPS:-200}
+DAGGER_STEPS=${DAGGER_STEPS-200}
 EPOCHS=${EPOCHS:-20}
 DAGGER_EPOCHS=${DAGGER_EPOCHS:-10}
 NOISE=${NOISE:-0.1}
 PROFILE=${PROFILE:-}                 # a render profile: draw the demonstrations as the evaluation spec will
+CHANNELS=${CHANNELS:-16}
+HIDDEN=${HIDDEN:-256}
 NAME=${NAME:-visuomotor}             # the submission folder the weights are copied into
 EVABENCH=.venv/bin/evabench
 drawing=()
 if [ -n "$PROFILE" ]; then drawing=(--profile "$PROFILE"); fi
 
-"$EVABENCH" demos --suite "$SUITE" --inits "$DEMO_INITS" --size "$SIZE" --seed "$SEED" --noise "$NOISE" \
-  "${drawing[@]}" --workers "$WORKERS" --out "$WORK/demos"
-folders=("$WORK/demos")
+read -r -a suites <<< "$SUITE"
+# One suite keeps the folder names the committed policies were trained from.
+folder() { if [ "${#suites[@]}" -eq 1 ]; then echo "$WORK/$1"; else echo "$WORK/$1-$2"; fi; }
+steps=()
+if [ -n "$DAGGER_STEPS" ]; then steps=(--max-steps "$DAGGER_STEPS"); fi
+network=(--channels "$CHANNELS" --hidden "$HIDDEN")
+
+folders=()
+for suite in "${suites[@]}"; do
+  "$EVABENCH" demos --suite "$suite" --inits "$DEMO_INITS" --size "$SIZE" --seed "$SEED" --noise "$NOISE" \
+    "${drawing[@]}" --workers "$WORKERS" --out "$(folder demos "$suite")"
+  folders+=("$(folder demos "$suite")")
+done
 if [ ! -f "$WORK/round0/train.json" ]; then
-  "$EVABENCH" train "${folders[@]}" --out "$WORK/round0" --seed "$SEED" --epochs "$EPOCHS"
+  "$EVABENCH" train "${folders[@]}" --out "$WORK/round0" --seed "$SEED" --epochs "$EPOCHS" "${network[@]}"
 fi
 for round in $(seq 1 "$DAGGER_ROUNDS"); do
   previous="$WORK/round$((round - 1))"
-  "$EVABENCH" demos --suite "$SUITE" --inits "$DAGGER_INITS" --size "$SIZE" --seed "$((SEED + round))" \
-    --learner "$previous" --beta "$DAGGER_BETA" --max-steps "$DAGGER_STEPS" "${drawing[@]}" --workers "$WORKERS" \
-    --out "$WORK/dagger$round"
-  folders+=("$WORK/dagger$round")
+  for suite in "${suites[@]}"; do
+    "$EVABENCH" demos --suite "$suite" --inits "$DAGGER_INITS" --size "$SIZE" --seed "$((SEED + round))" \
+      --learner "$previous" --beta "$DAGGER_BETA" "${steps[@]}" "${drawing[@]}" --workers "$WORKERS" \
+      --out "$(folder "dagger$round" "$suite")"
+    folders+=("$(folder "dagger$round" "$suite")")
+  done
   if [ ! -f "$WORK/round$round/train.json" ]; then
     "$EVABENCH" train "${folders[@]}" --out "$WORK/round$round" --seed "$SEED" --epochs "$DAGGER_EPOCHS" \
-      --init "$previous/policy.pt"
+      --init "$previous/policy.pt" "${network[@]}"
   fi
 done
 
