@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 
 import evabench  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
-from evabench.render import PROFILES, STOCK_DRAWING, Camera, Drawing
+from evabench.sim.render import PROFILES, STOCK_DRAWING, Camera, Drawing
 
 REPO = Path(__file__).resolve().parents[1]
 SECTIONS = ("step", "reset", "render", "profiles", "batch", "memory", "workers", "digests")
@@ -63,7 +63,7 @@ def row(label: str, seconds: float, base: float | None = None, note: str = "") -
 
 
 def header() -> None:
-    from evabench.render import gl_strings
+    from evabench.sim.render import gl_strings
 
     gl = gl_strings() or {}
     cpu = next((line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
@@ -85,7 +85,7 @@ def stock_env():
     """LIBERO's OffScreenRenderEnv as its users build it (agentview and wrist images), at init state 0."""
     from libero.libero.envs import OffScreenRenderEnv
 
-    from evabench import suites
+    from evabench.sim import suites
 
     env = OffScreenRenderEnv(bddl_file_name=suites.task_info(SUITE, TASK).bddl_file,
                              camera_heights=SIZE, camera_widths=SIZE)  # fmt: skip
@@ -98,7 +98,7 @@ def stock_env():
 def step_pair(drawing: Drawing, repeats: int) -> tuple[float, float]:
     """Seconds per step of evabench (step + observe) and of LIBERO's OffScreenRenderEnv.step, same actions;
     LIBERO's loop runs in a process of its own (bench/libero_loop.py says why), one step per line sent."""
-    from evabench.scene import LiberoScene
+    from evabench.sim.scene import LiberoScene
 
     loop = subprocess.Popen([sys.executable, "-m", "bench.libero_loop"], cwd=REPO, stdin=subprocess.PIPE,
                             stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)  # fmt: skip
@@ -139,8 +139,8 @@ def bench_step(repeats: int) -> None:
 def bench_reset(repeats: int) -> None:
     from libero.libero.envs.env_wrapper import ControlEnv
 
-    from evabench import suites
-    from evabench.scene import LiberoScene
+    from evabench.sim import suites
+    from evabench.sim.scene import LiberoScene
 
     info, state = suites.task_info(SUITE, TASK), suites.init_states(SUITE, TASK)[0]
     envs = {hard: ControlEnv(bddl_file_name=info.bddl_file, has_renderer=False, has_offscreen_renderer=False,
@@ -186,8 +186,8 @@ def knob(scene, apply: Callable[[bool], None]) -> Callable[[], dict]:
 def render_knobs(suite: str, repeats: int) -> None:
     import mujoco
 
-    from evabench import render
-    from evabench.scene import LiberoScene
+    from evabench.sim import render
+    from evabench.sim.scene import LiberoScene
     from evabench.spec import load_spec
 
     variations = load_spec(REPO / "benchmark_specs" / "smoke.yaml").variations
@@ -244,8 +244,8 @@ PROFILE_STEPS = (
 
 
 def profile_rows(suite: str, repeats: int) -> None:
-    from evabench.render import SceneRenderer
-    from evabench.scene import LiberoScene
+    from evabench.sim.render import SceneRenderer
+    from evabench.sim.scene import LiberoScene
     from evabench.spec import load_spec
 
     variations = load_spec(REPO / "benchmark_specs" / "smoke.yaml").variations
@@ -284,7 +284,7 @@ def bench_profiles(repeats: int) -> None:
 
 def bench_batch(repeats: int) -> None:
     from evabench.policy import task_context
-    from evabench.scene import LiberoScene
+    from evabench.sim.scene import LiberoScene
     from evabench.submission import load_submission
 
     policy = load_submission(REPO / "submissions" / "visuomotor").load_policy().policy
@@ -330,13 +330,13 @@ def mark(label):
 import evabench
 
 mark("interpreter + evabench")
-import evabench.render, evabench.scene
+import evabench.sim.render, evabench.sim.scene
 from libero.libero.envs.env_wrapper import ControlEnv
 
 mark("+ LIBERO, robosuite and MuJoCo imported")
 # The first scene's build, split where its renderer is made: before it, the robosuite env with its MjModel and
 # MjData; after it, the GL context with the textures and meshes uploaded.
-renderer_init = evabench.render.SceneRenderer.__init__
+renderer_init = evabench.sim.render.SceneRenderer.__init__
 
 
 def hooked(self, model, *args, **kwargs):
@@ -345,10 +345,10 @@ def hooked(self, model, *args, **kwargs):
     mark("+ its renderer for both cameras (GL context, uploads)")
 
 
-evabench.render.SceneRenderer.__init__ = hooked
+evabench.sim.render.SceneRenderer.__init__ = hooked
 from evabench.policy import task_context
-from evabench.render import Camera
-from evabench.scene import LiberoScene
+from evabench.sim.render import Camera
+from evabench.sim.scene import LiberoScene
 from evabench.spec import load_spec
 
 spec = load_spec(spec_path)
@@ -471,8 +471,8 @@ def bench_workers(repeats: int) -> None:
 
 
 def digest_rows(drawing: Drawing, name: str, repeats: int) -> None:
-    from evabench import records as rec
-    from evabench.scene import LiberoScene
+    from evabench.harness import records as rec
+    from evabench.sim.scene import LiberoScene
 
     scene = LiberoScene(SUITE, TASK, cameras=(Camera("agentview", SIZE, SIZE), Camera("wrist", SIZE, SIZE)),
                         drawing=drawing)  # fmt: skip

@@ -22,8 +22,8 @@ import numpy as np
 import evabench  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
 from evabench.policies import deploy
 from evabench.policy import task_context
-from evabench.render import Camera
-from evabench.scene import LiberoScene
+from evabench.sim.render import Camera
+from evabench.sim.scene import LiberoScene
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repo's tests/, for their fake server
 from tests.test_deploy_http import FakeDeployServer  # noqa: E402

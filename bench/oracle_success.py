@@ -5,7 +5,7 @@
     .venv/bin/python bench/oracle_success.py libero_object --rotation --rotations 3
 
 For each suite and task it builds `LiberoScene(suite, task)` (no variations, no
-cameras), runs `evabench.episode.run_episode` on init states 0..N-1 with the
+cameras), runs `evabench.harness.episode.run_episode` on init states 0..N-1 with the
 suite's standard step limit, and prints per task the successes and mean steps,
 and per suite the success rate, steps per episode and episodes per second
 (scene building excluded). With --rotation it also runs rotated starts: the
@@ -24,11 +24,11 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 import evabench  # noqa: E402,F401  (MuJoCo's GL backend before mujoco is imported)
-from evabench.episode import run_episode  # noqa: E402
+from evabench.harness.episode import run_episode  # noqa: E402
 from evabench.policies.oracle import OraclePolicy  # noqa: E402
 from evabench.policy import task_context  # noqa: E402
-from evabench.scene import LiberoScene  # noqa: E402
-from evabench.suites import DEFAULT_MAX_STEPS, suite_tasks  # noqa: E402
+from evabench.sim.scene import LiberoScene  # noqa: E402
+from evabench.sim.suites import DEFAULT_MAX_STEPS, suite_tasks  # noqa: E402
 
 SUITES = ("libero_spatial", "libero_object", "libero_goal", "libero_10")
 

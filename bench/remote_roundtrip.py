@@ -21,11 +21,11 @@ import time
 from pathlib import Path
 
 import evabench  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
-from evabench.episode import run_episode, run_episodes_batched
+from evabench.harness.episode import run_episode, run_episodes_batched
 from evabench.policies.vlaeval import VlaEvalPolicy
 from evabench.policy import task_context
-from evabench.render import Camera
-from evabench.scene import LiberoScene
+from evabench.sim.render import Camera
+from evabench.sim.scene import LiberoScene
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -36,7 +36,7 @@ from vla_eval.api import serve_background
 from vla_eval.model_servers.predict import PredictModelServer
 from evabench.policies.remote import axis_angle_to_quat, grip_quat, orient
 from evabench.policy import TaskContext
-from evabench.scene import Observation
+from evabench.sim.scene import Observation
 from tests.plugins.toy_policies import ToyCameraPolicy
 
 config = json.loads(sys.argv[1])
@@ -162,7 +162,8 @@ def openpi_round_trip(observation, ctx, size: int, repeats: int) -> float:
     from evabench.policies.remote import RemotePolicy
 
     serve = subprocess.Popen(
-        [sys.executable, "-m", "evabench.serve", "tests/plugins/toy_camera", "--host", "127.0.0.1", "--port", "0"],
+        [sys.executable, "-m", "evabench.serving.serve", "tests/plugins/toy_camera",
+         "--host", "127.0.0.1", "--port", "0"],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=REPO,
         env={**os.environ, "PYTHONPATH": str(REPO)},
     )  # fmt: skip

@@ -26,8 +26,8 @@ __version__ = "0.1.0"
 #: The plugin API: name -> the module that defines it (loaded on first use, see the module docstring).
 _API = {
     "ACTION_DIM": "evabench.policy",
-    "Camera": "evabench.render",
-    "Observation": "evabench.scene",
+    "Camera": "evabench.sim.render",
+    "Observation": "evabench.sim.scene",
     "Policy": "evabench.policy",
     "PolicyInterface": "evabench.policy",
     "TaskContext": "evabench.policy",

@@ -26,12 +26,12 @@ from typing import Any
 
 import numpy as np
 
-from evabench import suites
-from evabench.episode import run_episode, run_episodes_batched
+from evabench.harness.episode import run_episode, run_episodes_batched
+from evabench.harness.work import close_policy
 from evabench.policy import OLD_ACT_BATCH, PolicyLoadError, act_batch_takes_tasks, as_action_chunk, task_context
-from evabench.scene import LiberoScene
+from evabench.sim import suites
+from evabench.sim.scene import LiberoScene
 from evabench.submission import Submission
-from evabench.work import close_policy
 
 PASS, WARN, FAIL = "ok", "warn", "FAIL"
 BATCH_STEPS = 6

@@ -41,8 +41,8 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from evabench.errors import UserError, clip
-from evabench.render import Camera
-from evabench.scene import Observation
+from evabench.sim.render import Camera
+from evabench.sim.scene import Observation
 
 ENTRY_POINT_GROUP = "evabench.policies"
 ACTION_DIM = 7
@@ -251,7 +251,7 @@ def as_action_chunk(value: Any) -> np.ndarray:
 
 
 def task_context(suite: str, task_id: int, seed: int, *, episode: str = "", slot: int = 0) -> TaskContext:
-    from evabench import suites
+    from evabench.sim import suites
 
     info = suites.task_info(suite, task_id)
     return TaskContext(

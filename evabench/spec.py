@@ -16,9 +16,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from evabench import suites as libero_suites
 from evabench.errors import SpecError, clip
-from evabench.render import PROFILES, STOCK_DRAWING, Drawing
+from evabench.sim import suites as libero_suites
+from evabench.sim.render import PROFILES, STOCK_DRAWING, Drawing
 from evabench.validation import did_you_mean, field_path, load_document, non_finite_numbers, path_inside
 from evabench.variations import PARAMETERS
 
@@ -46,7 +46,7 @@ class RenderSettings:
     """Multisample anti-aliasing (MuJoCo's offsamples=4), as stock LIBERO renders; off renders faster but
     about 6% of pixels (along edges) differ from LIBERO's own image."""
     profile: str = "stock"
-    """The render profile the knobs start from (evabench.render.PROFILES)."""
+    """The render profile the knobs start from (evabench.sim.render.PROFILES)."""
     profile_version: int = 1
     reflections: bool = STOCK_DRAWING.reflections
     mesh_cell_mm: float = STOCK_DRAWING.mesh_cell_mm

@@ -14,7 +14,7 @@ from typing import Any
 
 from evabench.errors import SpecError, clip
 from evabench.policy import LoadedPolicy, PolicyLoadError, entry_file, load_policy
-from evabench.render import Camera
+from evabench.sim.render import Camera
 from evabench.validation import load_document, non_finite_numbers, path_inside
 
 FILE_NAME = "submission.yaml"

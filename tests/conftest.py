@@ -51,7 +51,7 @@ def spec_writer(tmp_path):
 
 @pytest.fixture(scope="session")
 def cameras():
-    from evabench.render import Camera
+    from evabench.sim.render import Camera
 
     return (Camera("agentview", 96, 96), Camera("wrist", 64, 64))
 
@@ -59,8 +59,8 @@ def cameras():
 @pytest.fixture(scope="session")
 def spatial_scene(smoke_spec, cameras):
     """LIBERO-Spatial task 0 with all three variations and two small cameras."""
-    from evabench.render import Drawing
-    from evabench.scene import LiberoScene
+    from evabench.sim.render import Drawing
+    from evabench.sim.scene import LiberoScene
 
     scene = LiberoScene(
         "libero_spatial", 0, variations=smoke_spec.variations, cameras=cameras, drawing=Drawing(antialias=False)

@@ -6,20 +6,20 @@ from pathlib import Path
 
 import numpy as np
 
-from evabench import records as rec
+from evabench.audit.verify import verify_run
+from evabench.harness import records as rec
 from evabench.search.objective import objective
 from evabench.spec import load_spec
-from evabench.verify import verify_run
 
 
 def reseal(run: Path, edit, spec_path: Path, submission: Path) -> set[str]:
     """Edit records with `edit(records)` (returns the keys it changed), then make everything that evabench
     checks follow again, with evabench's own functions: each record's objective, action hash and digest, the
     summary's aggregates and search logs (re-planned from the edited records) and its digest over them."""
-    from evabench.run import Campaign, Selection
+    from evabench.audit.verify import _Replay
+    from evabench.harness.run import Campaign, Selection
+    from evabench.harness.summary import summarize
     from evabench.submission import load_submission
-    from evabench.summary import summarize
-    from evabench.verify import _Replay
 
     spec = load_spec(spec_path)
     unsealed = (

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from evabench import records as rec
+from evabench.harness import records as rec
 
 REPO = Path(__file__).resolve().parents[1]
 SPECS = REPO / "benchmark_specs"

@@ -9,9 +9,9 @@ import h5py
 import numpy as np
 import pytest
 
-from evabench import demos
-from evabench.adversarial import adversarial_plan
 from evabench.cli import main as cli
+from evabench.data import demos
+from evabench.data.adversarial import adversarial_plan
 from evabench.errors import UserError
 from evabench.spec import load_spec
 from tests.helpers import REPO
@@ -22,7 +22,7 @@ GOOD = REPO / "tests" / "plugins" / "submissions" / "good"
 
 @pytest.fixture(scope="module")
 def patch_run(tmp_path_factory):
-    from evabench.run import run_benchmark
+    from evabench.harness.run import run_benchmark
 
     out = tmp_path_factory.mktemp("adversarial-run")
     summary = run_benchmark(TINY, GOOD, out, only="variation=patch", frames=False)

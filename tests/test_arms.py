@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 import yaml
 
-from evabench import records as rec
 from evabench.errors import SpecError
-from evabench.run import run_benchmark
+from evabench.harness import records as rec
+from evabench.harness.run import run_benchmark
+from evabench.harness.summary import _first_failure
 from evabench.search import make_optimizer
 from evabench.spec import OptimizerSettings, load_spec
-from evabench.summary import _first_failure
 from tests.helpers import GOOD, REPO, comparable
 
 ARMS = REPO / "tests" / "specs" / "arms.yaml"
@@ -229,7 +229,7 @@ def test_episodes_to_the_first_failure_count_in_the_order_the_search_asked():
 
 @pytest.mark.slow
 def test_an_edited_arms_table_is_detected(arms_run, tmp_path):
-    from evabench.verify import verify_run
+    from evabench.audit.verify import verify_run
 
     out, _, _ = arms_run
     copy = tmp_path / "run"

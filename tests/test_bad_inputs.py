@@ -300,8 +300,8 @@ def test_a_deeply_nested_summary_is_refused_in_one_line(finished_run):
 
 
 def test_a_broken_episode_line_is_named_and_a_missing_episodes_file_stops_verify(finished_run):
+    from evabench.audit.runfolder import load_run
     from evabench.errors import UserError
-    from evabench.runfolder import load_run
 
     (finished_run / "episodes.jsonl").write_text('{"schema": "evabench.episode/1", \n[' + "[" * 100_000 + "\n")
     _, _, records, problems = load_run(finished_run)

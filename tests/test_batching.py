@@ -2,13 +2,13 @@
 
 import pytest
 
-from evabench import records as rec
 from evabench.check import FAIL, PASS, WARN, check_policy
 from evabench.errors import UserError
-from evabench.executors import make_executor
-from evabench.run import run_benchmark
+from evabench.harness import records as rec
+from evabench.harness.executors import make_executor
+from evabench.harness.run import run_benchmark
+from evabench.harness.work import EpisodeJob, Worker, WorkerConfig
 from evabench.submission import load_submission
-from evabench.work import EpisodeJob, Worker, WorkerConfig
 from tests.helpers import REPO
 
 SPEC = REPO / "tests" / "specs" / "batching.yaml"

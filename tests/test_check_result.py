@@ -9,8 +9,8 @@ import subprocess
 import pytest
 import yaml
 
+from evabench.harness.run import run_benchmark
 from evabench.leaderboard.results import add_result
-from evabench.run import run_benchmark
 from tests.forgery import reseal
 from tests.helpers import GOOD, REPO, TINY
 

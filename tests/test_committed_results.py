@@ -15,8 +15,8 @@ from pathlib import Path
 
 import pytest
 
+from evabench.audit.verify import verify_run
 from evabench.leaderboard.results import check_result, load_specs, result_folders
-from evabench.verify import verify_run
 from tests.helpers import REPO
 
 LEADERBOARD = REPO / "leaderboard"

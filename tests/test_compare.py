@@ -6,7 +6,7 @@ import sys
 
 import pytest
 
-from evabench.compare import compare_runs
+from evabench.audit.compare import compare_runs
 from evabench.errors import UserError
 from tests.helpers import REPO
 

@@ -7,10 +7,10 @@ import re
 
 import pytest
 
-from evabench import cost
 from evabench.cli import main
-from evabench.records import read_records
-from evabench.run import Campaign, Selection
+from evabench.harness import cost
+from evabench.harness.records import read_records
+from evabench.harness.run import Campaign, Selection
 from evabench.spec import load_spec
 from tests.helpers import REPO
 

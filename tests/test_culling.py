@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 import yaml
 
-from evabench import render
-from evabench.render import Camera, Drawing
-from evabench.scene import LiberoScene
+from evabench.sim import render
+from evabench.sim.render import Camera, Drawing
+from evabench.sim.scene import LiberoScene
 from evabench.spec import load_spec
 from tests.helpers import SMOKE
 

@@ -9,10 +9,11 @@ import h5py
 import numpy as np
 import pytest
 
-from evabench import demos, suites
 from evabench.cli import main as cli
+from evabench.data import demos
 from evabench.errors import UserError
-from evabench.render import Camera
+from evabench.sim import suites
+from evabench.sim.render import Camera
 from tests.helpers import REPO
 
 TOY_LEARNER = REPO / "tests" / "plugins" / "submissions" / "good"
@@ -69,7 +70,7 @@ def test_task_file_has_libero_layout(collected):
 
 def test_states_replay_the_episode(collected):
     """The recorded simulator state at step k, stepped with action k, gives the state at step k + 1."""
-    from evabench.scene import LiberoScene
+    from evabench.sim.scene import LiberoScene
 
     _, _, written = collected
     with h5py.File(written[0], "r") as f:
@@ -118,8 +119,8 @@ def test_another_plan_in_the_same_folder_is_refused(collected):
 
 def test_a_render_profile_draws_the_demonstrations_as_an_evaluation_with_that_profile_would(collected, tmp_path):
     """`--profile fast` records what a scene drawn with the fast profile shows at the first step, not the default."""
-    from evabench.render import PROFILES
-    from evabench.scene import LiberoScene
+    from evabench.sim.render import PROFILES
+    from evabench.sim.scene import LiberoScene
 
     plan, folder, _ = collected
     fast = tmp_path / "fast"

@@ -14,13 +14,13 @@ import numpy as np
 import pytest
 import yaml
 
-from evabench.episode import PolicyTimeout, call_with_timeout, run_episode
+from evabench.harness.episode import PolicyTimeout, call_with_timeout, run_episode
 from evabench.policies import deploy
 from evabench.policies.deploy import DeployServerPolicy
 from evabench.policies.remote import RemoteConnectionError, RemoteServerError, RemoteTimeout, libero_state, orient
 from evabench.policy import load_policy, task_context
-from evabench.render import Camera, Drawing
-from evabench.scene import LiberoScene, Observation
+from evabench.sim.render import Camera, Drawing
+from evabench.sim.scene import LiberoScene, Observation
 from tests.helpers import REPO, free_port, freeze, kill
 
 EXAMPLE = REPO / "examples" / "http-deploy"
@@ -524,8 +524,8 @@ def example_for(port, folder):
 
 @pytest.mark.slow
 def test_a_benchmark_run_through_the_deploy_server_records_what_the_server_got(fresh, tmp_path):
-    from evabench import records as rec
-    from evabench.run import run_benchmark
+    from evabench.harness import records as rec
+    from evabench.harness.run import run_benchmark
 
     submission = example_for(fresh.port, tmp_path)
     run_benchmark(MINI_SMOKE, submission, tmp_path / "run", frames=False)

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from evabench.episode import run_episode
+from evabench.harness.episode import run_episode
 from evabench.policy import task_context
-from evabench.scene import LiberoScene
+from evabench.sim.scene import LiberoScene
 from tests.plugins import faulty
 
 CTX = task_context("libero_spatial", 0, seed=11)

@@ -22,8 +22,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from evabench import records as rec
 from evabench.errors import UserError
+from evabench.harness import records as rec
 from tests.helpers import REPO
 
 SPECS = REPO / "tests" / "specs" / "feasibility"
@@ -54,7 +54,7 @@ def comparable(labels: list[dict]) -> list[dict]:
 @pytest.fixture(scope="module")
 def unlabelled(tmp_path_factory):
     """The two finished runs, not labelled: {'feasible': folder, 'infeasible': folder} (about a minute)."""
-    from evabench.run import run_benchmark
+    from evabench.harness.run import run_benchmark
 
     runs = {}
     for name, spec, submission in (("feasible", FEASIBLE, STILL_ERRING), ("infeasible", INFEASIBLE, STILL)):
@@ -64,7 +64,7 @@ def unlabelled(tmp_path_factory):
 
 
 def labelled_copy(unlabelled, name: str, target: Path, **options) -> Path:
-    from evabench.feasibility import label_run
+    from evabench.audit.feasibility import label_run
 
     shutil.copytree(unlabelled[name], target)
     label_run(target, ORACLE, **options)
@@ -87,7 +87,7 @@ def oracle_in_raw_state(record: dict, spec_path: Path) -> dict:
     whether LIBERO's goal held, and the bowl's pose (tilt of its up axis at the start, where it ended)."""
     from evabench.policies.oracle import OraclePolicy
     from evabench.policy import task_context
-    from evabench.scene import LiberoScene
+    from evabench.sim.scene import LiberoScene
     from evabench.spec import load_spec
 
     spec = load_spec(spec_path)
@@ -159,7 +159,7 @@ def test_an_errored_episode_is_labelled_errored_and_not_re_run(feasible):
 
 @pytest.mark.slow
 def test_an_oracle_that_errors_labels_errored_not_infeasible(unlabelled, tmp_path):
-    from evabench.feasibility import label_run
+    from evabench.audit.feasibility import label_run
 
     run = tmp_path / "run"
     shutil.copytree(unlabelled["infeasible"], run)
@@ -210,7 +210,7 @@ def test_retry_errored_runs_again_only_the_oracles_errored_re_runs(unlabelled, f
     assert (
         summary["feasibility"]["suites"] == json.loads((feasible / "summary.json").read_text())["feasibility"]["suites"]
     )
-    from evabench.verify import verify_run
+    from evabench.audit.verify import verify_run
 
     assert verify_run(run, 0).ok
 
@@ -260,7 +260,7 @@ def test_a_killed_labelling_resumes_without_losing_or_repeating_a_label(unlabell
 
 
 def _verify(run: Path):
-    from evabench.verify import verify_run
+    from evabench.audit.verify import verify_run
 
     return verify_run(run, 0)
 
@@ -333,7 +333,7 @@ def test_tampered_labels_are_detected(feasible, tmp_path, name):
 
 @pytest.mark.slow
 def test_labelling_refuses_an_edited_label_file(feasible, tmp_path):
-    from evabench.feasibility import label_run
+    from evabench.audit.feasibility import label_run
 
     run = tmp_path / "run"
     shutil.copytree(feasible, run)
@@ -376,16 +376,16 @@ def test_a_result_with_a_tampered_label_is_left_out_of_the_site(feasible, tmp_pa
 
 @pytest.mark.slow
 def test_the_oracle_worker_builds_its_scenes_without_a_camera_and_renders_nothing(unlabelled, monkeypatch):
-    import evabench.render
-    import evabench.scene
+    import evabench.sim.render
+    import evabench.sim.scene
+    from evabench.harness.work import Worker, WorkerConfig, job_from
     from evabench.spec import load_spec
-    from evabench.work import Worker, WorkerConfig, job_from
 
     def refuse(*args, **kwargs):
         raise AssertionError("rendered")
 
     for module, name in ((mujoco, "Renderer"), (mujoco, "GLContext"), (mujoco, "MjrContext"),
-                         (evabench.render, "SceneRenderer"), (evabench.scene, "SceneRenderer")):  # fmt: skip
+                         (evabench.sim.render, "SceneRenderer"), (evabench.sim.scene, "SceneRenderer")):  # fmt: skip
         monkeypatch.setattr(module, name, refuse)
     record = best_records(unlabelled["infeasible"])["4-best/libero_spatial/00/rotation/-/0000"]
     worker = Worker(WorkerConfig(spec_path=INFEASIBLE, submission_path=ORACLE))
@@ -407,7 +407,7 @@ def test_an_unfinished_run_is_a_one_line_error(tmp_path):
 
 @pytest.mark.slow
 def test_verify_re_runs_a_sample_of_the_labels_with_their_oracle(feasible, tmp_path):
-    from evabench.verify import verify_run
+    from evabench.audit.verify import verify_run
 
     report = verify_run(feasible, 1)
     assert report.ok and [row["key"] for row in report.label_rows] == ["4-best/libero_spatial/00/rotation/-/0000"]
@@ -431,9 +431,9 @@ def _digest_of(labels: list[dict]) -> str:
 
 
 def test_resuming_a_labelled_run_keeps_its_labels_section(feasible, tmp_path, capsys):
-    from evabench.feasibility import label_run
-    from evabench.run import run_benchmark
-    from evabench.verify import verify_run
+    from evabench.audit.feasibility import label_run
+    from evabench.audit.verify import verify_run
+    from evabench.harness.run import run_benchmark
 
     run = tmp_path / "run"
     shutil.copytree(feasible, run)

@@ -14,8 +14,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from evabench.render import Camera, Drawing
-from evabench.scene import LiberoScene
+from evabench.sim.render import Camera, Drawing
+from evabench.sim.scene import LiberoScene
 from evabench.spec import RenderSettings
 
 SIZE = 128

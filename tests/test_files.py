@@ -10,10 +10,10 @@ import time
 
 import pytest
 
-from evabench import records as rec
 from evabench.errors import UserError
 from evabench.files import lock_folder
-from evabench.run import run_benchmark
+from evabench.harness import records as rec
+from evabench.harness.run import run_benchmark
 from tests.helpers import GOOD, REPO, TINY
 from tests.test_resume import lines, start_run
 
@@ -159,15 +159,15 @@ def new_run_filed(run, tmp_path):
 #: Every place in evabench/ that opens a file for writing, with why it cannot leave a half-written file where a
 #: reader looks (anything else goes through evabench.files: a temporary beside it, fsynced, renamed over it).
 WRITERS = {
-    ("evabench/records.py", "RecordWriter.__init__"): "appends sealed lines, one write each; resume drops a torn one",
-    ("evabench/resume.py", "read_for_resume"): "cuts off a torn last line in place, after every other line passed",
+    ("evabench/harness/records.py", "RecordWriter.__init__"): "sealed lines, one write each; resume drops a torn one",
+    ("evabench/harness/resume.py", "read_for_resume"): "cuts a torn last line off in place, all else passed",
     ("evabench/leaderboard/build.py", "write_site"): "writes into a folder beside the site, swapped in whole",
-    ("evabench/demos.py", "write_episode"): "an HDF5 file under a .partial name, renamed into place",
-    ("evabench/demos.py", "merge"): "an HDF5 file under a .partial name, renamed into place",
+    ("evabench/data/demos.py", "write_episode"): "an HDF5 file under a .partial name, renamed into place",
+    ("evabench/data/demos.py", "merge"): "an HDF5 file under a .partial name, renamed into place",
     ("evabench/policies/visuomotor/train.py", "_save_atomic"): "torch.save under a .partial name, renamed into place",
     ("evabench/policies/visuomotor/train.py", "write_log"): "savefig into an atomic_file",
     ("evabench/cli/specs.py", "cmd_preview"): "the PNG saved into an atomic_file",
-    ("evabench/frames.py", "FilmJob.run_on"): "a PNG into memory",
+    ("evabench/harness/frames.py", "FilmJob.run_on"): "a PNG into memory",
     ("evabench/leaderboard/plots.py", "to_svg"): "an SVG into memory",
     ("evabench/policies/deploy.py", "jpeg_round_trip"): "a JPEG into memory",
     ("evabench/policies/vlaeval.py", "encode"): "a PNG into memory",

@@ -13,7 +13,7 @@ import subprocess
 import pytest
 import yaml
 
-from evabench.run import run_benchmark
+from evabench.harness.run import run_benchmark
 from tests.helpers import GOOD, TINY, comparable
 from tests.test_files import add_result, cli, tree
 

@@ -17,8 +17,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from evabench.render import Camera
-from evabench.scene import LiberoScene
+from evabench.sim.render import Camera
+from evabench.sim.scene import LiberoScene
 
 SIZE = 256
 SUITES = ("libero_spatial", "libero_object", "libero_goal", "libero_10")

@@ -9,7 +9,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from evabench import memory
+from evabench.sim import memory
 
 
 def textured_model(folder: Path) -> mujoco.MjModel:
@@ -95,7 +95,7 @@ def test_a_model_without_room_for_whole_pages_keeps_its_textures_in_memory():
 
 @pytest.mark.slow
 def test_a_built_scene_holds_no_asset_cache_and_what_only_its_renderer_reads_on_disk(cameras):
-    from evabench.scene import LiberoScene
+    from evabench.sim.scene import LiberoScene
 
     with LiberoScene("libero_object", 0, cameras=cameras) as scene:
         assert mujoco.mj_getCacheSize(mujoco.mj_getCache()) == 0
@@ -144,7 +144,7 @@ def test_pages_a_freed_model_left_mapped_from_our_file_count_as_memory_and_no_ot
 @pytest.mark.slow
 def test_scenes_built_and_closed_one_after_another_all_keep_their_render_data_on_disk(cameras):
     """A worker builds and evicts scenes for hours: each must give its pages back and the next go to disk."""
-    from evabench.scene import LiberoScene
+    from evabench.sim.scene import LiberoScene
 
     for task in (0, 1, 0):
         scene = LiberoScene("libero_object", task, cameras=cameras)

@@ -13,8 +13,7 @@ import msgpack
 import numpy as np
 import pytest
 
-from evabench import wire
-from evabench.episode import PolicyTimeout, call_with_timeout, run_episode
+from evabench.harness.episode import PolicyTimeout, call_with_timeout, run_episode
 from evabench.policies.remote import (
     RemoteConnectionError,
     RemotePolicy,
@@ -25,9 +24,10 @@ from evabench.policies.remote import (
     resize_with_pad,
 )
 from evabench.policy import TaskContext, load_policy, task_context
-from evabench.render import Camera, Drawing
-from evabench.scene import LiberoScene, Observation
-from evabench.serve import PolicyServer, as_image, proprio_from_state
+from evabench.serving import wire
+from evabench.serving.serve import PolicyServer, as_image, proprio_from_state
+from evabench.sim.render import Camera, Drawing
+from evabench.sim.scene import LiberoScene, Observation
 from evabench.submission import load_submission
 from tests.helpers import REPO, free_port, freeze, kill
 

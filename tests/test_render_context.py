@@ -17,9 +17,9 @@ import pytest
 import yaml
 from OpenGL import GL
 
-from evabench.render import SHADOW_MAP_SIZE, Camera
-from evabench.render_context import used_textures
-from evabench.scene import LiberoScene
+from evabench.sim.render import SHADOW_MAP_SIZE, Camera
+from evabench.sim.render_context import used_textures
+from evabench.sim.scene import LiberoScene
 from evabench.spec import load_spec
 from tests.helpers import SMOKE
 

@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 
 from evabench.errors import SpecError
-from evabench.render import PROFILES, STOCK_DRAWING, Camera, Drawing, SceneRenderer
-from evabench.scene import LiberoScene
+from evabench.sim.render import PROFILES, STOCK_DRAWING, Camera, Drawing, SceneRenderer
+from evabench.sim.scene import LiberoScene
 from evabench.spec import load_spec
 
 SCHEMA = Path(__file__).resolve().parents[1] / "evabench" / "schemas" / "spec.schema.json"

@@ -9,13 +9,13 @@ import sys
 
 import pytest
 
-from evabench.work import share_the_cpus
+from evabench.harness.work import share_the_cpus
 from tests.helpers import REPO
 
 FRAME_HASHES = r"""
 import hashlib, json, os
-from evabench.render import STOCK_DRAWING, Camera
-from evabench.scene import LiberoScene
+from evabench.sim.render import STOCK_DRAWING, Camera
+from evabench.sim.scene import LiberoScene
 from evabench.spec import load_spec
 spec = load_spec("benchmark_specs/smoke.yaml")
 cameras = (Camera("agentview", 128, 128), Camera("wrist", 128, 128))

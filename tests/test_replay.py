@@ -8,10 +8,10 @@ import sys
 import numpy as np
 import pytest
 
-from evabench import records as rec
-from evabench.replay import recorded_actions, replay_records
-from evabench.run import run_benchmark
-from evabench.verify import flip_statement, verify_run
+from evabench.audit.replay import recorded_actions, replay_records
+from evabench.audit.verify import flip_statement, verify_run
+from evabench.harness import records as rec
+from evabench.harness.run import run_benchmark
 from tests.forgery import reseal
 from tests.helpers import GOOD, REPO, TINY
 

@@ -2,8 +2,8 @@
 
 import pytest
 
-from evabench.run import run_benchmark
-from evabench.verify import verify_run
+from evabench.audit.verify import verify_run
+from evabench.harness.run import run_benchmark
 from tests.helpers import REPO, SMOKE
 
 ORACLE = REPO / "submissions" / "oracle"

@@ -12,9 +12,9 @@ from pathlib import Path
 
 import pytest
 
-from evabench import records as rec
 from evabench.errors import UserError
-from evabench.run import run_benchmark
+from evabench.harness import records as rec
+from evabench.harness.run import run_benchmark
 from tests.helpers import GOOD, REPO, TINY, comparable
 
 
@@ -174,8 +174,8 @@ def test_workers_do_not_outlive_a_killed_run(tmp_path):
 def test_every_session_of_a_run_is_recorded_and_a_resume_on_another_cpu_model_is_named(
     reference, tmp_path, monkeypatch, capsys
 ):
-    from evabench import summary as summaries
-    from evabench.verify import verify_run
+    from evabench.audit.verify import verify_run
+    from evabench.harness import summary as summaries
 
     here = summaries.cpu_model()
     fresh = json.loads((reference / "summary.json").read_text())["provenance"]
@@ -222,7 +222,7 @@ def test_every_session_of_a_run_is_recorded_and_a_resume_on_another_cpu_model_is
 
 
 def test_a_run_folder_from_before_sessions_were_recorded_says_so_when_resumed(reference, tmp_path):
-    from evabench.verify import verify_run
+    from evabench.audit.verify import verify_run
 
     out = tmp_path / "old"
     out.mkdir()

@@ -4,12 +4,12 @@ from dataclasses import dataclass
 
 import pytest
 
-from evabench import records as rec
-from evabench.executors import InlineExecutor, ProcessExecutor
-from evabench.executors.routing import Seat, TaskQueue, hand_out
-from evabench.run import Campaign
+from evabench.harness import records as rec
+from evabench.harness.executors import InlineExecutor, ProcessExecutor
+from evabench.harness.executors.routing import Seat, TaskQueue, hand_out
+from evabench.harness.run import Campaign
+from evabench.harness.work import WorkerConfig, WorkerState
 from evabench.spec import load_spec
-from evabench.work import WorkerConfig, WorkerState
 from tests.helpers import GOOD, REPO
 
 TASKS = REPO / "tests" / "specs" / "tasks.yaml"  # three tasks

@@ -8,8 +8,8 @@ from collections import Counter
 import numpy as np
 import pytest
 
-from evabench import records as rec
-from evabench.run import run_benchmark
+from evabench.harness import records as rec
+from evabench.harness.run import run_benchmark
 from tests.helpers import GOOD, REPO, TINY, comparable
 
 
@@ -107,7 +107,7 @@ def test_only_runs_part_of_a_spec(tmp_path):
 
 def test_provenance_names_the_code_the_run_began_with(tmp_path, monkeypatch):
     """A run takes hours; the commit checked out when it ends may not be the one that ran."""
-    from evabench import summary as summary_module
+    from evabench.harness import summary as summary_module
 
     commits = iter(["commit-at-start", "commit-later"])
     monkeypatch.setattr(summary_module, "code_version", lambda: {"commit": next(commits), "dirty": False})
@@ -196,9 +196,9 @@ def test_the_worst_episode_of_each_search_is_filmed_beside_its_clean_pair(tiny_r
 
 
 def test_filming_reports_each_episode_it_films(tiny_run, tmp_path):
-    from evabench.executors import InlineExecutor
-    from evabench.frames import film_worst
-    from evabench.work import WorkerConfig
+    from evabench.harness.executors import InlineExecutor
+    from evabench.harness.frames import film_worst
+    from evabench.harness.work import WorkerConfig
 
     out, summary = tiny_run
     executor = InlineExecutor(WorkerConfig(spec_path=TINY, submission_path=GOOD))
@@ -214,9 +214,9 @@ def test_filming_reports_each_episode_it_films(tiny_run, tmp_path):
 
 
 def test_a_strip_that_fails_is_reported_and_the_others_are_filmed(tiny_run, tmp_path, monkeypatch):
-    from evabench import frames
-    from evabench.executors import InlineExecutor
-    from evabench.work import WorkerConfig
+    from evabench.harness import frames
+    from evabench.harness.executors import InlineExecutor
+    from evabench.harness.work import WorkerConfig
 
     out, summary = tiny_run
     rotation = next(f for f in summary["frames"] if f["variation"] == "rotation")
@@ -242,7 +242,7 @@ def test_a_strip_that_fails_is_reported_and_the_others_are_filmed(tiny_run, tmp_
 @pytest.mark.slow
 def test_a_worker_evicting_scenes_gives_the_episodes_of_a_fresh_one():
     """A camera policy's episodes do not depend on which scenes the worker closed before."""
-    from evabench.work import EpisodeJob, Worker, WorkerConfig
+    from evabench.harness.work import EpisodeJob, Worker, WorkerConfig
 
     def job(task):
         return EpisodeJob(key=f"0-clean/libero_spatial/{task:02d}/-/-/0000", suite="libero_spatial", task=task,
@@ -274,7 +274,7 @@ def test_batched_executor_gives_the_unbatched_episodes_and_frames(tmp_path):
 def test_progress_on_a_terminal_redraws_one_line_and_elsewhere_writes_plain_lines_now_and_then():
     import io
 
-    from evabench.console import StatusLine
+    from evabench.harness.console import StatusLine
 
     class Terminal(io.StringIO):
         def isatty(self):
@@ -336,9 +336,9 @@ def test_every_worker_closes_its_policy_once(tmp_path, executor, workers):
 @pytest.mark.slow
 @pytest.mark.parametrize("fault", ["raise", "hang"])
 def test_a_policy_whose_close_fails_loses_no_episode(tmp_path, fault, monkeypatch, capfd):
-    import evabench.work
+    import evabench.harness.work
 
-    monkeypatch.setattr(evabench.work, "POLICY_CLOSE_TIMEOUT", 2.0)
+    monkeypatch.setattr(evabench.harness.work, "POLICY_CLOSE_TIMEOUT", 2.0)
     sub, marks = closing_submission(tmp_path, fault)
     summary = run_benchmark(TINY, sub, tmp_path / "run", only="variation=patch", frames=False)
     records = list(rec.read_records(tmp_path / "run" / "episodes.jsonl"))
@@ -351,7 +351,7 @@ def test_a_policy_whose_close_fails_loses_no_episode(tmp_path, fault, monkeypatc
 def test_the_eta_counts_what_is_left_at_its_step_limit():
     import io
 
-    from evabench.console import Progress
+    from evabench.harness.console import Progress
 
     shown = Progress(10, stream=io.StringIO())
     shown.started = 0.0
@@ -370,12 +370,12 @@ def test_the_eta_counts_what_is_left_at_its_step_limit():
 def test_the_summary_lists_searches_in_plan_order_whatever_order_episodes_finish_in(tiny_run):
     """With several workers a search begins when its random episodes are in, which depends on timing; an
     executor that finishes the newest episode first begins the spec's last search first."""
-    from evabench.executors.local import InlineExecutor
-    from evabench.run import Campaign
+    from evabench.harness.executors.local import InlineExecutor
+    from evabench.harness.run import Campaign
+    from evabench.harness.summary import summarize
+    from evabench.harness.work import WorkerConfig
     from evabench.spec import load_spec
     from evabench.submission import load_submission
-    from evabench.summary import summarize
-    from evabench.work import WorkerConfig
 
     class NewestFirst(InlineExecutor):
         def __init__(self, config):

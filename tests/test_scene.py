@@ -6,8 +6,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from evabench.render import Drawing, project
-from evabench.scene import LiberoScene
+from evabench.sim.render import Drawing, project
+from evabench.sim.scene import LiberoScene
 from evabench.variations.patch import HALF_THICKNESS, LIFT
 from evabench.variations.rotation import euler_zyx_quat, lowest_point
 
@@ -269,7 +269,7 @@ def test_images_are_a_function_of_the_sim_state(spatial_scene):
 
 def test_closing_another_renderer_leaves_the_scenes_images_as_they_were(spatial_scene):
     """mujoco frees a renderer's GL objects on the current context: closing one must not touch another's."""
-    from evabench.render import Camera, SceneRenderer
+    from evabench.sim.render import Camera, SceneRenderer
 
     scene = spatial_scene
     scene.reset(4)

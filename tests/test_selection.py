@@ -7,7 +7,7 @@ import yaml
 
 from evabench.cli import main
 from evabench.errors import UserError
-from evabench.run import Campaign, Selection
+from evabench.harness.run import Campaign, Selection
 from evabench.spec import load_spec
 from tests.helpers import REPO
 

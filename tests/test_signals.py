@@ -9,8 +9,8 @@ import time
 
 import pytest
 
-from evabench import records as rec
-from evabench.run import run_benchmark
+from evabench.harness import records as rec
+from evabench.harness.run import run_benchmark
 from tests.helpers import GOOD, REPO, TINY, comparable
 from tests.test_resume import alive, children_of, lines
 
@@ -71,7 +71,7 @@ def test_a_ctrl_c_while_workers_start_is_raised_after_and_the_workers_never_rece
     import re
     from pathlib import Path
 
-    from evabench.signals import sigint_ignored_by_children
+    from evabench.harness.signals import sigint_ignored_by_children
 
     finished = False
     with pytest.raises(KeyboardInterrupt), sigint_ignored_by_children():

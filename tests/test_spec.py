@@ -43,7 +43,7 @@ def test_smoke_spec_is_small(smoke_spec):
 
 
 def test_lite_specs_keep_to_init_states_the_demonstrations_never_used():
-    from evabench.run import Campaign, Selection
+    from evabench.harness.run import Campaign, Selection
 
     demo_inits = set(range(10, 40))  # scripts/train_visuomotor.sh: DEMO_INITS=10-39
     lite = load_spec(SPECS / "eva-libero-lite.yaml")

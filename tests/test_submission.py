@@ -143,7 +143,7 @@ def test_a_policy_that_fails_to_load_names_the_submission_and_its_entry(submissi
 REFERENCE_POLICY = """
 import numpy as np
 from evabench.policy import PolicyInterface
-from evabench.render import Camera
+from evabench.sim.render import Camera
 
 
 class MyPolicy:

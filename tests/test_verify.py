@@ -7,10 +7,10 @@ import sys
 
 import pytest
 
-from evabench import records as rec
+from evabench.audit.verify import VerifyReport, sample, verify_run
 from evabench.errors import UserError
-from evabench.run import run_benchmark
-from evabench.verify import VerifyReport, sample, verify_run
+from evabench.harness import records as rec
+from evabench.harness.run import run_benchmark
 from tests.helpers import GOOD, REPO, TINY
 
 
@@ -192,8 +192,8 @@ def recorded_on(run, cpu):
 
 
 def test_a_run_recorded_on_another_cpu_model_is_named_and_compared_by_outcome(finished, copy, tmp_path, capsys):
-    from evabench.summary import cpu_model
-    from evabench.verify import print_report
+    from evabench.audit.verify import print_report
+    from evabench.harness.summary import cpu_model
 
     here = verify_run(finished, 2)
     assert here.recorded_cpu is None and not [w for w in here.warnings if w.startswith("CPU")]

@@ -24,14 +24,14 @@ import numpy as np
 import pytest
 import yaml
 
-from evabench import records as rec
-from evabench.episode import PolicyTimeout, call_with_timeout, run_episode, run_episodes_batched
+from evabench.harness import records as rec
+from evabench.harness.episode import PolicyTimeout, call_with_timeout, run_episode, run_episodes_batched
+from evabench.harness.run import run_benchmark
 from evabench.policies.remote import RemoteConnectionError, RemoteTimeout
 from evabench.policies.vlaeval import VlaEvalPolicy, binarize, pack, unpack
 from evabench.policy import task_context
-from evabench.render import Camera, Drawing
-from evabench.run import run_benchmark
-from evabench.scene import LiberoScene
+from evabench.sim.render import Camera, Drawing
+from evabench.sim.scene import LiberoScene
 from tests.helpers import REPO, free_port, freeze, kill
 from tests.plugins.stateful import StatefulPolicy
 from tests.plugins.toy_policies import ToyCameraPolicy
@@ -54,7 +54,7 @@ from vla_eval.model_servers.predict import PredictModelServer
 from vla_eval.specs import GRIPPER_CLOSE_POS, IMAGE_RGB, LANGUAGE, POSITION_DELTA, ROTATION_AA
 from evabench.policies.remote import axis_angle_to_quat, grip_quat, orient
 from evabench.policy import TaskContext
-from evabench.scene import Observation
+from evabench.sim.scene import Observation
 
 config = json.loads(sys.argv[1])
 lock = threading.Lock()

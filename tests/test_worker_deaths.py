@@ -13,8 +13,8 @@ from pathlib import Path
 
 import pytest
 
-from evabench import records as rec
-from evabench.run import run_benchmark
+from evabench.harness import records as rec
+from evabench.harness.run import run_benchmark
 from tests.helpers import GOOD, REPO, TINY, comparable, free_port
 from tests.test_resume import alive
 from tests.test_signals import uninterrupted  # noqa: F401 (a fixture: the undisturbed run of variation=patch)
@@ -67,7 +67,7 @@ def warnings_in(err):
 @pytest.mark.slow
 @pytest.mark.parametrize("episodes", [3, 20], ids=["mid-run", "after-the-last"])
 def test_a_worker_process_killed_between_episodes_is_replaced(uninterrupted, tmp_path, monkeypatch, capfd, episodes):  # noqa: F811
-    from evabench.executors.local import ProcessExecutor
+    from evabench.harness.executors.local import ProcessExecutor
 
     killed = kill_idle_worker_after(monkeypatch, ProcessExecutor, episodes, lambda executor, lane: lane.process.pid)
     run_benchmark(TINY, GOOD, tmp_path / "run", workers=2, only="variation=patch", frames=False)
@@ -82,7 +82,7 @@ def test_a_worker_process_killed_between_episodes_is_replaced(uninterrupted, tmp
 
 @pytest.mark.slow
 def test_a_ray_worker_killed_between_episodes_is_replaced(uninterrupted, tmp_path, monkeypatch, capfd):  # noqa: F811
-    from evabench.executors.ray import RayExecutor
+    from evabench.harness.executors.ray import RayExecutor
 
     def pid_of(executor, slot):
         return executor.ray.get(slot.actor.started.remote())[0]
@@ -129,7 +129,7 @@ def test_a_slow_load_says_once_that_it_is_loading(tmp_path, monkeypatch, workers
     """The policy loads once the notice is written (the marker it waits for is made by the notice's write)."""
     import io
 
-    import evabench.work
+    import evabench.harness.work
 
     marker = tmp_path / "noticed"
 
@@ -139,7 +139,7 @@ def test_a_slow_load_says_once_that_it_is_loading(tmp_path, monkeypatch, workers
                 marker.touch()
             return super().write(text)
 
-    monkeypatch.setattr(evabench.work, "LOADING_NOTICE_AFTER", 0.5)
+    monkeypatch.setattr(evabench.harness.work, "LOADING_NOTICE_AFTER", 0.5)
     monkeypatch.setattr(sys, "stderr", Stderr())
     sub = toy_submission(tmp_path, "waiting", "tests.plugins.faulty:WaitingPolicy", f"{{marker: '{marker}'}}")
     run_benchmark(TINY, sub, tmp_path / "run", workers=workers, only="variation=patch", frames=False)

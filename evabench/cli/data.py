@@ -6,11 +6,11 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
-from evabench.adversarial import OVERSAMPLE, adversarial_plan
-from evabench.demos import DemoPlan, collect, collect_plan, parse_cameras, parse_range, prepare, summarize
+from evabench.data.adversarial import OVERSAMPLE, adversarial_plan
+from evabench.data.demos import DemoPlan, collect, collect_plan, parse_cameras, parse_range, prepare, summarize
 from evabench.errors import UserError
 from evabench.policies.visuomotor.train import TrainConfig, file_digest, train
-from evabench.render import PROFILES, Camera
+from evabench.sim.render import PROFILES, Camera
 
 
 def register(sub) -> None:
@@ -46,7 +46,7 @@ def register_demos(subparsers) -> None:
 
 
 def cmd_demos(args) -> int:
-    from evabench import suites
+    from evabench.sim import suites
 
     if args.plan is not None:
         return collect_plan(args.plan, args.workers)
@@ -148,7 +148,7 @@ def cmd_train(args) -> int:
     config = TrainConfig(**values, include_failures=not args.successes_only)
     if config.epochs < 1 or config.batch_size < 1 or config.threads < 1 or config.lr <= 0:
         raise UserError("--epochs, --batch-size and --threads must be at least 1, --lr positive")
-    from evabench.demos import parse_cameras
+    from evabench.data.demos import parse_cameras
 
     cameras = parse_cameras(args.cameras)
     weights = train(args.demos, args.out, config, cameras=cameras, init=args.init)

@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from evabench.errors import UserError
-from evabench.serve import add_arguments, serve
+from evabench.serving.serve import add_arguments, serve
 
 
 def register(sub) -> None:
@@ -20,8 +20,8 @@ def register(sub) -> None:
 
 
 def cmd_check_policy(args: argparse.Namespace) -> int:
-    from evabench import suites
     from evabench.check import run_check
+    from evabench.sim import suites
     from evabench.submission import load_submission
 
     suites.require_known(args.suite)

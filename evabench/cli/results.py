@@ -38,8 +38,8 @@ def register(sub) -> None:
 
 
 def cmd_add_result(args: argparse.Namespace) -> int:
+    from evabench.audit.verify import print_report, verify_run
     from evabench.leaderboard.results import add_result, check_filable
-    from evabench.verify import print_report, verify_run
 
     coverage = check_filable(args.run, args.partial, args.spec)  # before re-running anything
     report = verify_run(args.run, args.sample, spec_path=args.spec, submission_path=args.submission)

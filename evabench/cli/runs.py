@@ -61,8 +61,8 @@ def register(sub) -> None:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from evabench.run import run_benchmark
-    from evabench.summary import table
+    from evabench.harness.run import run_benchmark
+    from evabench.harness.summary import table
 
     use_backend_of(args.spec)
     if args.workers < 1:
@@ -87,7 +87,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_verify(args: argparse.Namespace) -> int:
-    from evabench.verify import print_report, verify_run
+    from evabench.audit.verify import print_report, verify_run
 
     if args.workers is not None and args.workers < 1:
         raise UserError("--workers must be at least 1")
@@ -98,8 +98,8 @@ def cmd_verify(args: argparse.Namespace) -> int:
 
 
 def cmd_feasibility(args: argparse.Namespace) -> int:
-    from evabench.feasibility import LABELS_FILE, label_run, oracle_errored, read_labels, table
-    from evabench.runfolder import manifest_path, parse_json, read_run_file
+    from evabench.audit.feasibility import LABELS_FILE, label_run, oracle_errored, read_labels, table
+    from evabench.audit.runfolder import manifest_path, parse_json, read_run_file
 
     if args.workers < 1:
         raise UserError("--workers must be at least 1")
@@ -127,7 +127,7 @@ def cmd_feasibility(args: argparse.Namespace) -> int:
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
-    from evabench.compare import compare_runs, print_comparison
+    from evabench.audit.compare import compare_runs, print_comparison
 
     result = compare_runs(args.run_a, args.run_b)
     print_comparison(result, args.run_a, args.run_b)

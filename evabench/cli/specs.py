@@ -75,7 +75,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
 
 def cmd_ls(args: argparse.Namespace) -> int:
-    from evabench import suites
+    from evabench.sim import suites
     from evabench.spec import load_spec
     from evabench.variations import PARAMETERS
 
@@ -122,8 +122,8 @@ def _ranges(indices: tuple[int, ...]) -> str:
 
 
 def cmd_plan(args: argparse.Namespace) -> int:
-    from evabench import cost
-    from evabench.run import Campaign, Selection
+    from evabench.harness import cost
+    from evabench.harness.run import Campaign, Selection
     from evabench.spec import load_spec
 
     spec = load_spec(args.spec)
@@ -204,15 +204,15 @@ def _compared_with(args: argparse.Namespace, spec) -> tuple[Path | None, bool]:
 
 
 def _records(folder: Path):
-    from evabench.records import read_records
+    from evabench.harness.records import read_records
 
     return read_records(folder / "episodes.jsonl")
 
 
 def cmd_preview(args: argparse.Namespace) -> int:
     from evabench.files import atomic_file
-    from evabench.preview import contact_sheet, preview_frames, random_params
-    from evabench.render import Camera
+    from evabench.sim.preview import contact_sheet, preview_frames, random_params
+    from evabench.sim.render import Camera
     from evabench.spec import load_spec
     from evabench.variations import make_variation
 

@@ -41,7 +41,7 @@ class Row:
     """`METHOD` or the arm's name."""
     settings: str
     entry: dict[str, Any]
-    """The summary's arms entry of this search (see evabench.summary.arms_table)."""
+    """The summary's arms entry of this search (see evabench.harness.summary.arms_table)."""
     paper: dict[str, Any] | None = None
     feasible: dict[str, Any] | None = None
     """Its Best rate counting feasible failures only (the summary's `feasibility.arms`), where labelled."""

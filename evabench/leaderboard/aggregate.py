@@ -7,7 +7,7 @@ verified result is pooled over all its episodes of that row (the mean over
 suites whenever the suites ran the same number of episodes, as the protocol
 does), so it has a Wilson interval of its own. Every number comes from the
 records, not from summary.json; the build only includes results whose summary
-agrees with its records (`evabench.verify.check_integrity`).
+agrees with its records (`evabench.audit.verify.check_integrity`).
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from typing import Any
 
 import pandas as pd
 
-from evabench.records import wilson
+from evabench.harness.records import wilson
 
 SUITE_LABELS = {
     "libero_spatial": "Spatial",
@@ -221,7 +221,7 @@ def feasibility_rows(summary: dict[str, Any], cells: dict[CellKey, Cell]) -> lis
     """Per suite and variation of a result labelled by `evabench feasibility`: its Best cell (from the
     records, as in the main table) beside the Best failure rate counting feasible failures only, and the
     labels' counts. From summary.json's `feasibility` section, which the build accepts only if it follows
-    from feasibility.jsonl (`evabench.feasibility.check_labels`). No labels: no rows."""
+    from feasibility.jsonl (`evabench.audit.feasibility.check_labels`). No labels: no rows."""
     order = [c for c, _ in CONDITIONS]
     rows = []
     suites = summary.get("feasibility", {}).get("suites", {})

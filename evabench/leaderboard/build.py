@@ -15,16 +15,16 @@ from pathlib import Path
 from typing import Any
 
 import evabench
-from evabench import cost
+from evabench.audit.feasibility import LABELS_FILE
 from evabench.errors import UserError
-from evabench.feasibility import LABELS_FILE
 from evabench.files import replace_folder
+from evabench.harness import cost
+from evabench.harness.run import Campaign
 from evabench.leaderboard import aggregate as agg
 from evabench.leaderboard import before_after, pages, plots
 from evabench.leaderboard.ablations import ablation_tables, load_paper_ablations
 from evabench.leaderboard.reported import ReportedTable, load_reported
 from evabench.leaderboard.results import REPORTED_FOLDER, Rejected, Result, load_results, load_specs, unusable
-from evabench.run import Campaign
 from evabench.spec import Spec
 
 MARKER = ".evabench-site"
@@ -218,7 +218,7 @@ def spec_heading(spec: Spec) -> dict[str, Any]:
 
 
 def spec_cost(spec: Spec, results: list[Result]) -> dict[str, Any]:
-    """What a row of the spec's table costs (evabench.cost): the episodes and policy steps it plans, and what
+    """What a row of the spec's table costs (evabench.harness.cost): the episodes and policy steps it plans, and what
     each whole result of it took, at its own measured rate."""
     plan = Campaign(spec).plan()
     recorded = []
@@ -477,7 +477,7 @@ def _title(suite: str, variation: str) -> str:
 
 
 def _instruction(suite: str, task: int) -> str:
-    from evabench import suites
+    from evabench.sim import suites
 
     try:
         return suites.task_info(suite, task).instruction

@@ -11,7 +11,7 @@ for every episode:
   aggregates and search logs rebuilt from the records, the feasibility labels;
 - coverage: a result of part of the spec is refused unless it is filed as
   partial (`--partial`, which the site shows apart and never ranks);
-- replay (`evabench.replay`): every episode's recorded actions stepped again
+- replay (`evabench.audit.replay`): every episode's recorded actions stepped again
   with no policy and no rendering must give its recorded outcome, end step,
   states and path. Digests and seals can be recomputed by anyone with
   evabench; the physics cannot be talked into another outcome.
@@ -25,9 +25,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from evabench.audit.replay import Replayed, replay_records
+from evabench.audit.verify import flip_statement, other_cpu, replay_findings, replay_flips
 from evabench.leaderboard.results import Result, check_result
-from evabench.replay import Replayed, replay_records
-from evabench.verify import flip_statement, other_cpu, replay_findings, replay_flips
 
 
 @dataclass

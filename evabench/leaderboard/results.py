@@ -13,7 +13,7 @@ every check passes:
   it belongs); `submission.yaml` names its folder and the summary's spec names
   the folder above it;
 - each file is there; `submission.yaml` passes its schema;
-- `evabench.runfolder.load_run`: the summary's schema and every record's schema
+- `evabench.audit.runfolder.load_run`: the summary's schema and every record's schema
   and digest;
 - the spec: the result is checked against a spec the leaderboard trusts, found
   by its hash among the spec files of `--specs` (default `benchmark_specs/`),
@@ -22,11 +22,11 @@ every check passes:
 - `run.json` names the same spec hash and the same submission (entry, kwargs,
   weights, cameras, privileged) as `submission.yaml`, and the summary names
   the same submission;
-- `evabench.verify.check_integrity`: the summary's spec hash, its digest over
+- `evabench.audit.verify.check_integrity`: the summary's spec hash, its digest over
   all records, its episode count, and its aggregates and search logs rebuilt
   from the records;
 - where the run was labelled by `evabench feasibility`, its `feasibility.jsonl`
-  (optional) passes `evabench.feasibility.check_labels` (part of
+  (optional) passes `evabench.audit.feasibility.check_labels` (part of
   `check_integrity`): every label sealed and unedited, one per failed Best
   episode, and the summary's `feasibility` section following from them;
 - the frames the summary lists (`frames/*.png`, filmed after the run) are in
@@ -53,8 +53,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from evabench.audit.feasibility import LABELS_FILE
 from evabench.errors import SpecError, UserError
-from evabench.feasibility import LABELS_FILE
 from evabench.spec import Spec, load_spec
 from evabench.submission import FILE_NAME, Submission, baseline_problems, from_mapping
 from evabench.validation import load_document, load_schema
@@ -151,7 +151,7 @@ def plan_coverage(
     `check_integrity`, which replays the run's own selection), a run without
     `--only` is known to be complete and is not replayed again.
     """
-    from evabench.run import Campaign
+    from evabench.harness.run import Campaign
 
     only = manifest.get("only")
     complete = True
@@ -272,9 +272,9 @@ def summary_spec_name(path: Path) -> str | None:
 
 def check_result(folder: Path, specs: dict[str, Spec]) -> tuple[Result | None, list[str]]:
     """The result in `folder` if it passes every check, else None and the problems."""
-    from evabench.resume import submission_fingerprint
-    from evabench.runfolder import load_run
-    from evabench.verify import check_integrity
+    from evabench.audit.runfolder import load_run
+    from evabench.audit.verify import check_integrity
+    from evabench.harness.resume import submission_fingerprint
 
     missing = [name for name in RESULT_FILES if not (folder / name).is_file()]
     if missing:
@@ -369,8 +369,8 @@ def check_filable(run: Path, partial: bool = False, spec_path: Path | None = Non
 
     The spec is `spec_path`, else the one the run names (run.json's `spec_path`), as `evabench verify` reads it.
     """
-    from evabench.runfolder import load_run
-    from evabench.work import all_died_with_their_workers
+    from evabench.audit.runfolder import load_run
+    from evabench.harness.work import all_died_with_their_workers
 
     summary, manifest, records, problems = load_run(run)
     if problems:

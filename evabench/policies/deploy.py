@@ -129,8 +129,8 @@ from evabench.policies.remote import (
     why,
 )
 from evabench.policy import ACTION_DIM, PolicyInterface, TaskContext
-from evabench.render import Camera
-from evabench.scene import Observation
+from evabench.sim.render import Camera
+from evabench.sim.scene import Observation
 
 RESIZES = {
     "jpeg-lanczos3": "OpenVLA's resize_image: JPEG round trip, then Lanczos3 (antialiased), as TensorFlow does it",

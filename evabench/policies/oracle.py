@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from evabench.policy import PolicyInterface, TaskContext
-from evabench.scene import Observation
+from evabench.sim.scene import Observation
 
 #: Goal predicates the oracle works towards; others are left alone. "on"/"in": any movable object onto or
 #: into an object or a BDDL region; "close": a LIBERO cabinet drawer; "turnon"/"turnoff": the flat stove.

@@ -3,7 +3,7 @@
 openpi serves a policy on a websocket: on connect the server sends one message,
 its metadata; then each message the client sends is an observation dict and
 each reply is a dict holding `"actions"`. Every binary frame is msgpack with
-numpy arrays (`evabench.wire`); a text frame from the server is an error (its
+numpy arrays (`evabench.serving.wire`); a text frame from the server is an error (its
 traceback), after which it closes the connection.
 
     policy:
@@ -72,10 +72,10 @@ from PIL import Image
 from websockets.exceptions import ConnectionClosed, WebSocketException
 from websockets.sync.client import ClientConnection, connect
 
-from evabench import wire
 from evabench.policy import PolicyInterface, TaskContext
-from evabench.render import Camera
-from evabench.scene import Observation
+from evabench.serving import wire
+from evabench.sim.render import Camera
+from evabench.sim.scene import Observation
 
 #: openpi's LIBERO observation key of each evabench camera.
 IMAGE_KEYS = {"agentview": "observation/image", "wrist": "observation/wrist_image"}
@@ -127,7 +127,7 @@ class RemoteServerError(RemoteError):
     """The server reported an error (openpi sends its traceback as a text frame)."""
 
 
-# -- conversions shared with evabench.serve -------------------------------------------------------------
+# -- conversions shared with evabench.serving.serve -------------------------------------------------------------
 
 
 def orient(image: np.ndarray, orientation: str) -> np.ndarray:

@@ -8,7 +8,7 @@ answers `hello` with what it wants observed (`observation_params`) and its
 episode and an `episode_end` closes it; each `observation` gets one `action`
 whose `seq` echoes the observation's, or an `error`. numpy arrays travel as
 `{"__ndarray__": True, "data": bytes, "dtype": dtype.str, "shape": [...]}` with
-str keys (openpi's `evabench.wire` uses bytes keys), and images either so
+str keys (openpi's `evabench.serving.wire` uses bytes keys), and images either so
 (`image_format: raw`, the default: on loopback about 8x cheaper) or as vla-eval's
 `{"__image__": True, "format": "png", "data", "shape"}` (`image_format: png`).
 
@@ -121,8 +121,8 @@ from evabench.policies.remote import (
     why,
 )
 from evabench.policy import PolicyInterface, TaskContext
-from evabench.render import Camera
-from evabench.scene import Observation
+from evabench.sim.render import Camera
+from evabench.sim.scene import Observation
 
 PROTOCOL_VERSION = 1
 HELLO, OBSERVATION, ACTION = "hello", "observation", "action"

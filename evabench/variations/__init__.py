@@ -29,7 +29,7 @@ KINDS: tuple[str, ...] = tuple(PARAMETERS)
 
 
 class SceneAccess(Protocol):
-    """What of a scene a variation may touch (evabench.scene.LiberoScene is one): its compiled model and data,
+    """What of a scene a variation may touch (evabench.sim.scene.LiberoScene is one): its compiled model and data,
     the table top it places things on, the task (its target object), robosuite's environment (object joints),
     and the two ways to advance it."""
 

@@ -13,7 +13,7 @@ that times (n . l) / (up . l), its Lambert factor relative to a horizontal
 surface at the same point (l the unit vector towards the light), so the sides of
 objects facing away from the light stay dark. No specular highlight.
 
-The light is computed per pixel and added to the image (see evabench.render):
+The light is computed per pixel and added to the image (see evabench.sim.render):
 MuJoCo lights per vertex, which snaps a spot to the vertices of a surface's
 render grid (25 cm apart on LIBERO-Object's floor), and clamps a surface's summed
 light before the texture, which LIBERO's own lights already reach. It never

@@ -29,7 +29,7 @@ HOSTILE_LINK = 'https://example.org/"><script>alert(3)</script>'
 @pytest.fixture(scope="session")
 def finished_run(tmp_path_factory) -> Path:
     """A real run of tests/specs/tiny.yaml by the good toy policy (about a minute)."""
-    from evabench.run import run_benchmark
+    from evabench.harness.run import run_benchmark
 
     out = tmp_path_factory.mktemp("leaderboard-run") / "run"
     run_benchmark(TINY, GOOD, out)
@@ -39,7 +39,7 @@ def finished_run(tmp_path_factory) -> Path:
 @pytest.fixture(scope="session")
 def mini_run(tmp_path_factory) -> Path:
     """A real run of tests/specs/mini-smoke.yaml by the good toy policy (clean episodes only, seconds)."""
-    from evabench.run import run_benchmark
+    from evabench.harness.run import run_benchmark
 
     out = tmp_path_factory.mktemp("leaderboard-mini-run") / "run"
     run_benchmark(MINI, GOOD, out)

@@ -9,7 +9,7 @@ import shutil
 
 import pytest
 
-from evabench import records as rec
+from evabench.harness import records as rec
 from tests.helpers import REPO
 from tests.leaderboard.conftest import GOOD, SPECS
 
@@ -19,7 +19,7 @@ PAPER = REPO / "leaderboard" / "reported" / "ablations" / "eva-vla-ablations.jso
 
 @pytest.fixture(scope="module")
 def arms_run(tmp_path_factory):
-    from evabench.run import run_benchmark
+    from evabench.harness.run import run_benchmark
 
     run = tmp_path_factory.mktemp("ablations") / "run"
     run_benchmark(ARMS, GOOD, run, frames=False)
@@ -128,7 +128,7 @@ def labelled(arms_run, tmp_path_factory):
     as `evabench feasibility` writes them; no oracle is run: what is tested is how they are counted and shown)."""
     from types import SimpleNamespace
 
-    from evabench import feasibility as feas
+    from evabench.audit import feasibility as feas
 
     run = tmp_path_factory.mktemp("labelled") / "run"
     shutil.copytree(arms_run, run)

@@ -8,7 +8,7 @@ from collections import Counter
 
 import pytest
 
-from evabench import records as rec
+from evabench.harness import records as rec
 from evabench.leaderboard import aggregate as agg
 from tests.leaderboard.conftest import TINY, board, board_id
 

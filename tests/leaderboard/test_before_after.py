@@ -59,7 +59,7 @@ def write_submission(folder: Path, name: str, kwargs: dict, baseline: str | None
 def runs(tmp_path_factory) -> dict[str, tuple[Path, Path]]:
     """name -> (run folder, submission folder): base and tuned on before-after v1 (about 2 min), base-v2 and
     tuned-v2 on v2 (seconds)."""
-    from evabench.run import run_benchmark
+    from evabench.harness.run import run_benchmark
 
     root = tmp_path_factory.mktemp("before-after")
     base = write_submission(root / "submissions" / "base", "base", BASE)

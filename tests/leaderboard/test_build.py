@@ -90,9 +90,9 @@ def test_a_table_has_a_row_for_each_variation_its_spec_has_and_no_other(site):
 
 
 def test_each_table_says_what_a_row_of_its_spec_costs_and_what_each_result_took(site, results_dir):
-    """The plan's episodes and steps (evabench.cost), and each result's own: counted here from its records."""
-    from evabench.records import read_records
-    from evabench.run import Campaign
+    """The plan's episodes and steps (evabench.harness.cost), and each result's own: counted here from its records."""
+    from evabench.harness.records import read_records
+    from evabench.harness.run import Campaign
     from evabench.spec import load_spec
 
     html = (site[0] / "index.html").read_text()

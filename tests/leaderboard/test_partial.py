@@ -17,10 +17,10 @@ from markupsafe import escape  # as the site's templates escape text
 
 from evabench.cli import main
 from evabench.errors import UserError
+from evabench.harness.summary import records_digest
 from evabench.leaderboard import build, build_site
 from evabench.leaderboard import results as results_module
 from evabench.leaderboard.results import add_result
-from evabench.summary import records_digest
 from tests.leaderboard.conftest import GOOD, SPECS, TINY, board, board_id
 from tests.leaderboard.test_build import INCLUDED, cli, names, shown
 
@@ -43,7 +43,7 @@ def part_submission(tmp_path_factory) -> Path:
 @pytest.fixture(scope="module")
 def partial_run(part_submission, tmp_path_factory) -> Path:
     """A real run of tiny.yaml restricted to its patch variation (20 episodes, about half a minute)."""
-    from evabench.run import run_benchmark
+    from evabench.harness.run import run_benchmark
 
     out = tmp_path_factory.mktemp("partial-run") / "run"
     run_benchmark(TINY, part_submission, out, only="variation=patch")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from evabench.policy import PolicyInterface
-from evabench.render import Camera
+from evabench.sim.render import Camera
 
 
 class ToyCameraPolicy:

@@ -11,7 +11,7 @@ import math
 import numpy as np
 import pytest
 
-from evabench.episode import run_episode
+from evabench.harness.episode import run_episode
 from evabench.policies.oracle import (
     HANDLED_PREDICATES,
     Box,
@@ -21,8 +21,8 @@ from evabench.policies.oracle import (
     top_down,
 )
 from evabench.policy import Policy, PolicyInterface, task_context
-from evabench.scene import LiberoScene
-from evabench.suites import DEFAULT_MAX_STEPS
+from evabench.sim.scene import LiberoScene
+from evabench.sim.suites import DEFAULT_MAX_STEPS
 
 SPATIAL, OBJECT = "libero_spatial", "libero_object"
 

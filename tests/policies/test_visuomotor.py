@@ -11,11 +11,11 @@ import pytest
 
 torch = pytest.importorskip("torch", reason="the torch extra is part of the project's install")
 
-from evabench import demos  # noqa: E402
+from evabench.data import demos  # noqa: E402
 from evabench.errors import UserError  # noqa: E402
 from evabench.policies.visuomotor import VisuomotorPolicy, downsample  # noqa: E402
 from evabench.policies.visuomotor import train as training  # noqa: E402
-from evabench.render import Camera, Drawing  # noqa: E402
+from evabench.sim.render import Camera, Drawing  # noqa: E402
 
 CONFIG = training.TrainConfig(epochs=3, batch_size=16, image_size=16, threads=1, seed=3, channels=8, hidden=32)
 
@@ -111,7 +111,7 @@ def test_same_seed_same_weights_and_resume_is_exact(demo_folder, trained, tmp_pa
 
 def test_policy_acts_from_pixels_and_the_instruction(trained):
     from evabench.policy import task_context
-    from evabench.scene import LiberoScene
+    from evabench.sim.scene import LiberoScene
 
     weights, _ = trained
     policy = VisuomotorPolicy(weights)
@@ -167,9 +167,9 @@ def test_training_on_from_weights_keeps_their_normalization(demo_folder, trained
 
 def test_the_committed_policy_solves_an_unseen_clean_episode():
     """submissions/visuomotor: its weights match their sha256, and it finishes a task from an unseen init state."""
-    from evabench.episode import run_episode
+    from evabench.harness.episode import run_episode
     from evabench.policy import task_context
-    from evabench.scene import LiberoScene
+    from evabench.sim.scene import LiberoScene
     from evabench.submission import load_submission
     from tests.helpers import REPO
 

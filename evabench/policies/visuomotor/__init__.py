@@ -18,8 +18,8 @@ from pathlib import Path
 import numpy as np
 
 from evabench.policy import PolicyInterface, TaskContext
-from evabench.render import Camera
-from evabench.scene import Observation
+from evabench.sim.render import Camera
+from evabench.sim.scene import Observation
 
 
 def proprio_vector(proprio) -> np.ndarray:

@@ -105,7 +105,7 @@ def load_demos(
     """Every step of every per-task file in `folders`; images downsampled to `image_size` if given."""
     import h5py
 
-    from evabench.demos import IMAGE_KEYS
+    from evabench.data.demos import IMAGE_KEYS
     from evabench.policies.visuomotor import downsample, proprio_vector
 
     files = sorted(p for folder in folders for p in Path(folder).glob("*_demo.hdf5"))

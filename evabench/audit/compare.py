@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from evabench.errors import UserError
-from evabench.resume import MANIFEST
+from evabench.harness.resume import MANIFEST
 
 EPISODES = "episodes.jsonl"
 LISTED = 20

@@ -20,12 +20,12 @@ from typing import Any
 import numpy as np
 from PIL import Image
 
-from evabench import records as rec
-from evabench.episode import run_episode
 from evabench.files import write_atomic
+from evabench.harness import records as rec
+from evabench.harness.episode import run_episode
+from evabench.harness.work import job_from, last_line
 from evabench.policy import task_context
-from evabench.render import Camera, SceneRenderer
-from evabench.work import job_from, last_line
+from evabench.sim.render import Camera, SceneRenderer
 
 FRAME_CAMERA = Camera("agentview", 128, 128)
 FRAMES_PER_STRIP = 8

@@ -20,9 +20,9 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from evabench import records as rec
 from evabench.errors import UserError
 from evabench.files import write_atomic
+from evabench.harness import records as rec
 
 MANIFEST = "run.json"
 SESSIONS = "sessions.jsonl"
@@ -64,8 +64,8 @@ def begin_session(
     A run folder made before sessions were recorded, resumed now, gets a first line saying its earlier
     episodes came from a session nobody recorded.
     """
-    from evabench.render import gl_strings
-    from evabench.summary import machine
+    from evabench.harness.summary import machine
+    from evabench.sim.render import gl_strings
 
     path = out / SESSIONS
     sessions = []

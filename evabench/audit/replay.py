@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from evabench import records as rec
+from evabench.harness import records as rec
 
 
 @dataclass
@@ -108,8 +108,8 @@ def _same_json(a: Any, b: Any) -> bool:
 
 def replay_record(scene, record: dict[str, Any], spec, reference: np.ndarray | None) -> Replayed:
     """Replay one record in `scene` (its task's, built with the spec's variations and no cameras)."""
+    from evabench.harness.work import job_from
     from evabench.search.objective import objective
-    from evabench.work import job_from
 
     key = record["key"]
     actions, note = recorded_actions(record)
@@ -179,7 +179,7 @@ _scene_cache: dict[str, Any] = {}
 
 def _replay_task(spec_path: str, records: list[dict[str, Any]], refs: dict) -> list[Replayed]:
     """A worker's share: every record of one task, in one scene (kept for the worker's next task if the same)."""
-    from evabench.scene import LiberoScene
+    from evabench.sim.scene import LiberoScene
     from evabench.spec import load_spec
 
     spec = load_spec(Path(spec_path))

@@ -26,11 +26,12 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from evabench import __version__, signals
-from evabench import records as rec
+from evabench import __version__
+from evabench.audit.runfolder import load_run, manifest_path, sealed_lines
 from evabench.errors import UserError
 from evabench.files import write_atomic
-from evabench.runfolder import load_run, manifest_path, sealed_lines
+from evabench.harness import records as rec
+from evabench.harness import signals
 
 LABELS_FILE = "feasibility.jsonl"
 LABEL_SCHEMA = "evabench.feasibility/1"
@@ -45,7 +46,7 @@ def best_failures(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 def oracle_identity(submission) -> dict[str, str]:
     """The oracle's name and a digest of what decides its behaviour (entry, kwargs, weights, cameras)."""
-    from evabench.resume import submission_fingerprint
+    from evabench.harness.resume import submission_fingerprint
 
     fingerprint = rec.canonical_json(submission_fingerprint(submission))
     return {"name": submission.name, "sha256": hashlib.sha256(fingerprint.encode()).hexdigest()}
@@ -221,7 +222,7 @@ def _read_against(path: Path, records: list[dict[str, Any]]) -> tuple[list[dict[
 
 def _resumed(path: Path, failures: dict[str, dict[str, Any]], oracle: dict[str, str]) -> dict[str, dict[str, Any]]:
     """The labels already on disk (a torn last line dropped), each checked against this run and this oracle."""
-    from evabench.resume import read_for_resume
+    from evabench.harness.resume import read_for_resume
 
     done, torn = read_for_resume(path, check_label, "label")
     if torn:  # said whatever --quiet asks, as a run's resume says it
@@ -269,10 +270,10 @@ def _label_run(
     argv: list[str] | None = None,
     retry_errored: bool = False,
 ) -> dict[str, Any]:
+    from evabench.harness.summary import code_version, records_digest
+    from evabench.harness.work import WorkerConfig, job_from
     from evabench.spec import load_spec
     from evabench.submission import load_submission
-    from evabench.summary import code_version, records_digest
-    from evabench.work import WorkerConfig, job_from
 
     started = dt.datetime.now(dt.UTC)
     summary, manifest, records, problems = load_run(run)
@@ -370,9 +371,9 @@ def rerun_sample(run: Path, spec, summary: dict[str, Any], records: list[dict[st
     comparing outcome, steps and action hash, and a warning when they cannot be re-run. For `evabench verify`.
     With `outcome_only` (labelled on another CPU, where the physics differs in its last digits and so do the
     oracle's actions) a row agrees when its outcome, which is what the label is, does."""
+    from evabench.harness.work import Worker, WorkerConfig, job_from
     from evabench.seeding import derive_rng
     from evabench.submission import load_submission
-    from evabench.work import Worker, WorkerConfig, job_from
 
     recorded = summary.get("feasibility")
     if n <= 0 or not recorded or not (run / LABELS_FILE).exists():
@@ -408,7 +409,7 @@ def rerun_sample(run: Path, spec, summary: dict[str, Any], records: list[dict[st
 
 def _rerun(jobs, failures, config, workers: int, oracle: dict[str, str], write) -> None:
     """The oracle's episodes, on the local executor's workers; `write` gets each label as it finishes."""
-    from evabench.executors import make_executor
+    from evabench.harness.executors import make_executor
 
     if not jobs:
         return
@@ -432,7 +433,7 @@ class _Progress:
     """The labelling's status line: labels done of those to do, and the count of each label."""
 
     def __init__(self, total: int):
-        from evabench.console import StatusLine
+        from evabench.harness.console import StatusLine
 
         self.status = StatusLine()
         self.total = total

@@ -23,12 +23,12 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from evabench import memory
-from evabench import suites as libero_suites
 from evabench.errors import UserError
-from evabench.records import short_digest
-from evabench.render import STOCK_DRAWING, AddedLight, Camera, Drawing, SceneRenderer
+from evabench.harness.records import short_digest
 from evabench.seeding import derive_seed, isolated_global_rng
+from evabench.sim import memory
+from evabench.sim import suites as libero_suites
+from evabench.sim.render import STOCK_DRAWING, AddedLight, Camera, Drawing, SceneRenderer
 from evabench.variations import Variation, make_variation
 
 #: The action that holds the arm still with the gripper open (LIBERO's OSC_POSE convention).
@@ -188,7 +188,7 @@ class LiberoScene:
         self._hand_body = self.model.body(self.robot.robot_model.eef_name).id
         self._substeps = int(round(self.env.control_timestep / self.env.model_timestep))
         # The build's leftovers go back, and the model data only a renderer reads moves to disk, whence the
-        # renderer's upload reads it (evabench/memory.py): a LIBERO-Object scene holds 0.8 GiB less.
+        # renderer's upload reads it (evabench/sim/memory.py): a LIBERO-Object scene holds 0.8 GiB less.
         memory.keep_render_data_on_disk(self.model)
         memory.give_back_build_memory()
         self.renderer = (
@@ -404,7 +404,7 @@ class LiberoScene:
         if self.renderer is not None:
             self.renderer.close()
             self.renderer = None
-        memory.return_render_data_to_memory(self.model)  # before the model is freed: see evabench/memory.py
+        memory.return_render_data_to_memory(self.model)  # before the model is freed: see evabench/sim/memory.py
         self._control.close()
 
     def __enter__(self) -> LiberoScene:

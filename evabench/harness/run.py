@@ -24,17 +24,17 @@ from typing import Any
 
 import numpy as np
 
-from evabench import records as rec
-from evabench import signals
-from evabench import suites as libero_suites
-from evabench.console import Progress, StatusLine
-from evabench.cost import Plan
 from evabench.errors import UserError
+from evabench.harness import records as rec
+from evabench.harness import signals
+from evabench.harness.console import Progress, StatusLine
+from evabench.harness.cost import Plan
+from evabench.harness.work import EpisodeJob, Outcome
 from evabench.search import PlateauStopper, make_optimizer, objective
 from evabench.seeding import derive_rng, derive_seed
+from evabench.sim import suites as libero_suites
 from evabench.spec import Spec
 from evabench.variations import make_variation
-from evabench.work import EpisodeJob, Outcome
 
 PHASES = ("clean", "random", "optimized", "ablation-generation", "best", "ablation-scale", "top")
 Batch = list[EpisodeJob]
@@ -170,7 +170,7 @@ class Campaign:
         return libero_suites.task_info(suite, task).target_object if chosen == "auto" else chosen
 
     def plan(self) -> Plan:
-        """The episodes and policy steps this campaign plans, at most and at least (evabench.cost)."""
+        """The episodes and policy steps this campaign plans, at most and at least (evabench.harness.cost)."""
         return Plan.of(self.spec, [(s, t, self.variations_for(s.name, t)) for s, t in self.tasks()])
 
     def upper_bound(self) -> int:
@@ -464,7 +464,7 @@ class _Filming:
 
 def _film(out: Path, records: list[dict[str, Any]], summary: dict[str, Any], pool, progress: bool) -> list[dict]:
     """The run's strips, filmed by its own workers (see frames.film_worst); a line on stderr for each that failed."""
-    from evabench.frames import film_worst
+    from evabench.harness.frames import film_worst
 
     shown = _Filming() if progress else None
     try:
@@ -483,7 +483,7 @@ def run_benchmark(spec_path: Path, submission_path: Path, out: Path, *, resume: 
     With `resume`, continue the run already in `out`: recorded episodes are kept, not run again. The folder is
     locked for the run's life (files.lock_folder): a second run into it is refused. A fresh folder that this
     call made and that got no run (a bad spec, a policy that does not load) is removed again. SIGTERM stops
-    it as Ctrl-C does (evabench.signals): the workers stopped, one line, the folder resumable.
+    it as Ctrl-C does (evabench.harness.signals): the workers stopped, one line, the folder resumable.
     """
     with signals.terminate_as_interrupt():
         try:
@@ -495,7 +495,7 @@ def run_benchmark(spec_path: Path, submission_path: Path, out: Path, *, resume: 
 
 def _in_folder(spec_path: Path, submission_path: Path, out: Path, *, resume: bool, **options) -> dict:
     from evabench.files import LOCK_FILE, lock_folder
-    from evabench.resume import MANIFEST
+    from evabench.harness.resume import MANIFEST
 
     made = not resume and not out.exists()
     if made:
@@ -534,13 +534,13 @@ def _run_benchmark(
     import datetime as dt
     import json
 
-    from evabench import resume as resuming
-    from evabench.executors import make_executor
     from evabench.files import write_atomic
+    from evabench.harness import resume as resuming
+    from evabench.harness.executors import make_executor
+    from evabench.harness.summary import code_version, provenance, summarize
+    from evabench.harness.work import WorkerConfig
     from evabench.spec import load_spec
     from evabench.submission import load_submission
-    from evabench.summary import code_version, provenance, summarize
-    from evabench.work import WorkerConfig
 
     started = dt.datetime.now(dt.UTC)
     code = code_version()  # the code that runs: taken now, not after hours in which the checkout may move on
@@ -620,7 +620,7 @@ def _run_benchmark(
         if progress:
             print(f"scenes built per worker: {', '.join(str(n) for n in pool.builds())}")
         if resume:  # a labelled run keeps its labels' section where they still cover its failed Best episodes
-            from evabench.feasibility import carry_over
+            from evabench.audit.feasibility import carry_over
 
             note = carry_over(out, records, summary)
             if note:

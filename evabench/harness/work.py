@@ -22,7 +22,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from evabench.episode import run_episode
+from evabench.harness.episode import run_episode
 from evabench.policy import task_context
 
 #: Scenes a worker keeps (one per task); the least recently used goes first.
@@ -61,7 +61,7 @@ class EpisodeJob:
 
 
 DIED_WITH_ITS_WORKERS = re.compile(r"episode failed: its (?:worker process|Ray worker) died \d+ times")
-"""The error of an episode that killed each worker that ran it (evabench.executors)."""
+"""The error of an episode that killed each worker that ran it (evabench.harness.executors)."""
 
 
 def all_died_with_their_workers(records: list[dict[str, Any]]) -> bool:
@@ -171,7 +171,7 @@ class Worker:
 
     def scene(self, suite: str, task: int, copy: int = 0):
         """The worker's scene of a task (copy > 0: further instances, for batched episodes)."""
-        from evabench.scene import LiberoScene
+        from evabench.sim.scene import LiberoScene
 
         key = (suite, task, copy)
         if key in self.scenes:
@@ -196,7 +196,7 @@ class Worker:
 
     def run_batch(self, jobs: list[EpisodeJob]) -> list[Outcome]:
         """Episodes of one task in lockstep, with one act_batch call per step (each its own slot)."""
-        from evabench.episode import run_episodes_batched
+        from evabench.harness.episode import run_episodes_batched
 
         self.cache_size = max(self.cache_size, len(jobs))
         scenes = [self.scene(job.suite, job.task, i) for i, job in enumerate(jobs)]

@@ -8,8 +8,8 @@ import json
 from pathlib import Path
 from typing import Any
 
-from evabench import records as rec
 from evabench.errors import UserError, clip
+from evabench.harness import records as rec
 
 
 def read_run_file(run: Path, name: str) -> str:

@@ -27,7 +27,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from evabench import memory
+from evabench.sim import memory
 
 #: MuJoCo's default MjvScene capacity, as `mujoco.Renderer` makes it.
 MAX_GEOM = 10000

@@ -22,9 +22,9 @@ from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
 from evabench.errors import UserError
-from evabench.executors.routing import Seat, TaskQueue, hand_out
-from evabench.signals import sigint_ignored_by_children
-from evabench.work import (
+from evabench.harness.executors.routing import Seat, TaskQueue, hand_out
+from evabench.harness.signals import sigint_ignored_by_children
+from evabench.harness.work import (
     POLICY_CLOSE_TIMEOUT,
     EpisodeJob,
     Job,
@@ -150,7 +150,7 @@ INTERRUPTED_CLOSE_TIMEOUT = 5.0
 
 class _WorkerProcess(multiprocessing.context.SpawnProcess):
     """A spawned worker that never receives SIGINT (it starts with it blocked): Ctrl-C, which reaches the whole
-    process group, is the main process's to answer (see evabench.signals)."""
+    process group, is the main process's to answer (see evabench.harness.signals)."""
 
     def start(self) -> None:
         with sigint_ignored_by_children():

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Collection, Iterator, Sequence
 
-from evabench.work import Job, WorkerState
+from evabench.harness.work import Job, WorkerState
 
 Task = tuple[str, int]
 

@@ -14,7 +14,7 @@ one of them (llvmpipe and torch compute differently there, so the actions
 differ in their last digits and the paths drift), and verify says so.
 Up to N feasibility labels are re-run by their oracle too (feasibility.rerun_sample).
 
-Replay (`--replay`, evabench.replay): every episode's recorded actions are
+Replay (`--replay`, evabench.audit.replay): every episode's recorded actions are
 stepped again with no policy and no rendering, so a result is checked where
 its model cannot run. The sampled episodes are replayed in any case: a re-run
 that differs from its record is then explained, from the first step at which
@@ -33,15 +33,15 @@ from typing import Any
 
 import numpy as np
 
-from evabench import records as rec
+from evabench.audit.replay import Replayed, first_mismatch, replay_records
+from evabench.audit.runfolder import check_manifest, load_run, manifest_path
 from evabench.errors import UserError
+from evabench.harness import records as rec
+from evabench.harness.resume import other_cpus
+from evabench.harness.run import PLAN_TOLERANCE
+from evabench.harness.work import all_died_with_their_workers
 from evabench.numerics import class_differences, cpu_model, platform_class
-from evabench.replay import Replayed, first_mismatch, replay_records
-from evabench.resume import other_cpus
-from evabench.run import PLAN_TOLERANCE
-from evabench.runfolder import check_manifest, load_run, manifest_path
 from evabench.seeding import derive_rng
-from evabench.work import all_died_with_their_workers
 
 STOCHASTIC_AGREEMENT = 0.8
 """Share of sampled episodes whose outcome must agree for a stochastic policy."""
@@ -59,7 +59,7 @@ class VerifyReport:
     recorded_cpu: str | None = None
     """The CPU model the run was recorded on, where it is not this machine's: then only outcomes are compared."""
     replayed: list[Replayed] = field(default_factory=list)
-    """Every episode replayed from its actions (`--replay`; evabench.replay)."""
+    """Every episode replayed from its actions (`--replay`; evabench.audit.replay)."""
     replay_seconds: float | None = None
     differences: list[str] = field(default_factory=list)
     """Replayed episodes whose outcome differs on this machine's other platform class (not tampering)."""
@@ -121,9 +121,9 @@ class _Replay:
 
 
 def check_integrity(run: Path, spec, submission, summary, manifest, records) -> list[str]:
-    from evabench.feasibility import check_labels
-    from evabench.run import Campaign, Selection
-    from evabench.summary import records_digest, summarize
+    from evabench.audit.feasibility import check_labels
+    from evabench.harness.run import Campaign, Selection
+    from evabench.harness.summary import records_digest, summarize
 
     problems = []
     if summary["spec"]["hash"] != spec.hash:
@@ -180,7 +180,7 @@ def version_warnings(summary) -> list[str]:
 
     if os.environ.get("MUJOCO_GL") != summary["provenance"]["mujoco_gl"]:
         out.append(f"MUJOCO_GL: recorded {summary['provenance']['mujoco_gl']}, now {os.environ.get('MUJOCO_GL')}")
-    from evabench.render import gl_strings
+    from evabench.sim.render import gl_strings
 
     now_gl = gl_strings()
     for key in ("vendor", "renderer", "version"):
@@ -301,10 +301,10 @@ def verify_run(
     workers: int | None = None,
 ) -> VerifyReport:
     """Check a run folder: integrity always; every episode replayed with `replay`; n re-run with the policy."""
-    from evabench.feasibility import rerun_sample
+    from evabench.audit.feasibility import rerun_sample
+    from evabench.harness.work import Worker, WorkerConfig, job_from
     from evabench.spec import load_spec
     from evabench.submission import load_submission
-    from evabench.work import Worker, WorkerConfig, job_from
 
     summary, manifest, records, problems = load_run(run)
     check_manifest(run, manifest)

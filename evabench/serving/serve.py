@@ -67,7 +67,6 @@ from typing import Any
 
 import numpy as np
 
-from evabench import wire
 from evabench.errors import UserError, clip
 from evabench.policies.remote import (
     ACK_KEY,
@@ -87,7 +86,8 @@ from evabench.policies.remote import (
     task_from_wire,
 )
 from evabench.policy import TaskContext, act_batch_takes_tasks, as_action_chunk
-from evabench.scene import Observation
+from evabench.serving import wire
+from evabench.sim.scene import Observation
 
 DEFAULT_PORT = 8000
 

@@ -50,8 +50,8 @@ import numpy as np
 from evabench.errors import UserError
 from evabench.files import write_atomic
 from evabench.policy import PolicyInterface, TaskContext, as_action_chunk, task_context
-from evabench.render import PROFILES, Camera, Drawing
-from evabench.scene import Observation
+from evabench.sim.render import PROFILES, Camera, Drawing
+from evabench.sim.scene import Observation
 
 PLAN_FILE = "demos.json"
 EPISODES_DIR = "episodes"
@@ -122,7 +122,7 @@ class DemoPlan:
     keep_per_group: int | None = None
     """Keep the first N successful episodes of each (task, variation), in plan order."""
     profile: str | None = None
-    """A render profile (evabench.render.PROFILES) the cameras draw with instead of `antialias` alone; match the
+    """A render profile (evabench.sim.render.PROFILES) the cameras draw with instead of `antialias` alone; match the
     spec the policy will be evaluated with (eva-libero-ablations: fast)."""
 
     def jobs(self) -> list[DemoJob]:
@@ -212,7 +212,7 @@ class Collector:
             self.variations, self.drawing = spec.variations, spec.render.drawing
 
     def scene(self, task: int):
-        from evabench.scene import LiberoScene
+        from evabench.sim.scene import LiberoScene
 
         if task not in self.scenes:
             for old in self.scenes.values():
@@ -226,7 +226,7 @@ class Collector:
 
     def collect(self, job: DemoJob, folder: Path) -> dict[str, Any]:
         """Run one episode and write its file; returns a short record of it."""
-        from evabench.episode import run_episode
+        from evabench.harness.episode import run_episode
         from evabench.seeding import derive_rng, derive_seed
 
         plan = self.plan
@@ -339,7 +339,7 @@ _COLLECTOR: Collector | None = None
 
 
 def _init_worker(plan_json: str) -> None:
-    from evabench.executors.local import _exit_with_parent
+    from evabench.harness.executors.local import _exit_with_parent
 
     _exit_with_parent()
     global _COLLECTOR
@@ -457,7 +457,7 @@ def next_wave(plan: DemoPlan, folder: Path, todo: list[DemoJob]) -> list[DemoJob
 def collect(plan: DemoPlan, folder: Path, *, workers: int = 1, stream=sys.stderr) -> list[Path]:
     """Collect every episode of the plan not yet in `folder` (in waves, with `keep_per_group`), then write
     the per-task files."""
-    from evabench.console import Progress
+    from evabench.harness.console import Progress
 
     pending = prepare(plan, folder)
     todo = next_wave(plan, folder, pending)
@@ -530,7 +530,7 @@ def merge(plan: DemoPlan, folder: Path) -> list[Path]:
     """One file per task in LIBERO's layout, from the per-episode files (in init-state order)."""
     import h5py
 
-    from evabench import suites
+    from evabench.sim import suites
 
     written = []
     chosen = kept(plan, folder)
@@ -591,7 +591,7 @@ def parse_range(text: str, what: str) -> tuple[int, ...]:
 
 def parse_cameras(text: str) -> tuple[str, ...]:
     """'agentview,wrist' -> the camera names, each one evabench knows."""
-    from evabench.render import CAMERA_ALIASES
+    from evabench.sim.render import CAMERA_ALIASES
 
     names = tuple(c.strip() for c in text.split(",") if c.strip())
     if not names or any(c not in CAMERA_ALIASES for c in names):

@@ -47,7 +47,7 @@ def earliest_generations(settings: OptimizerSettings, stopping: EarlyStopping) -
 
 def search_episodes(protocol: Protocol) -> list[tuple[str, int, int]]:
     """(row, episodes at most, episodes at least) of one (task, variation): its random episodes, the spec's own
-    search and what measures it, then each ablation arm's search. Mirrors the drivers of evabench.run."""
+    search and what measures it, then each ablation arm's search. Mirrors the drivers of evabench.harness.run."""
     p = protocol
     n = p.evaluation_episodes
     rows: list[tuple[str, int, int]] = [("random", p.random_episodes, p.random_episodes)]
@@ -80,7 +80,7 @@ class Plan:
 
     @classmethod
     def of(cls, spec: Spec, searched: Iterable[tuple[SuiteSettings, int, list[str]]]) -> Plan:
-        """The plan of `searched`: (suite, task, the variations searched on it), as evabench.run plans them."""
+        """The plan of `searched`: (suite, task, the variations searched on it), as evabench.harness.run plans them."""
         plan = cls(spec)
         rows = search_episodes(spec.protocol)
         for suite, _task, variations in searched:

@@ -33,7 +33,7 @@ import mujoco
 import numpy as np
 
 from evabench.errors import UserError
-from evabench.render_context import RenderContext
+from evabench.sim.render_context import RenderContext
 
 #: Camera names a policy may ask for, with the robosuite names they stand for.
 CAMERA_ALIASES = {"agentview": "agentview", "wrist": "robot0_eye_in_hand"}
@@ -117,7 +117,7 @@ class AddedLight(Protocol):
 
 
 class SceneRenderer:
-    """Renders a fixed set of cameras, all in one GL context (evabench/render_context.py)."""
+    """Renders a fixed set of cameras, all in one GL context (evabench/sim/render_context.py)."""
 
     def __init__(
         self,
@@ -138,7 +138,7 @@ class SceneRenderer:
         self.option = mujoco.MjvOption()
         self.option.geomgroup[:] = 0
         self.option.geomgroup[1:3] = 1
-        # One GL context for every size drawn, the shadow map's included (evabench/render_context.py).
+        # One GL context for every size drawn, the shadow map's included (evabench/sim/render_context.py).
         height = max([cam.height for cam in self.cameras] + [SHADOW_MAP_SIZE])
         width = max([cam.width for cam in self.cameras] + [SHADOW_MAP_SIZE])
         # The context takes the meshes, the box subdivision and the multisampling from the model when it is

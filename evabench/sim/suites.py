@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from evabench import libero_env
+from evabench.sim import libero_env
 
 #: Suites a spec may name, with the standard step limit of each (the longest
 #: demonstration of the suite, as commonly used in LIBERO evaluations).

@@ -17,10 +17,10 @@ from typing import Any
 
 import numpy as np
 
-from evabench import records as rec
 from evabench.errors import UserError
+from evabench.harness import records as rec
 from evabench.policy import OLD_ACT_BATCH, TaskContext, act_batch_takes_tasks, as_action_chunk
-from evabench.scene import EpisodeStart, LiberoScene
+from evabench.sim.scene import EpisodeStart, LiberoScene
 
 
 class PolicyTimeout(Exception):

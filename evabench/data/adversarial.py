@@ -22,12 +22,12 @@ from typing import Any
 
 import numpy as np
 
-from evabench import suites
-from evabench.demos import DemoJob, DemoPlan
+from evabench.data.demos import DemoJob, DemoPlan
 from evabench.errors import UserError
-from evabench.render import Camera
 from evabench.search.optimizer import Distribution
 from evabench.seeding import derive_rng
+from evabench.sim import suites
+from evabench.sim.render import Camera
 from evabench.variations import make_variation
 
 #: Listed configurations per kept demonstration of a group (the oracle fails some rotations).
@@ -37,7 +37,7 @@ OVERSAMPLE = 2
 def adversarial_plan(run: Path, spec_path: Path | None, *, per_task: int, inits: tuple[int, ...] | None,
                      seed: int, oversample: int = OVERSAMPLE) -> DemoPlan:  # fmt: skip
     """The plan of demonstrations under the configurations the run `run` found (see the module's docstring)."""
-    from evabench.runfolder import load_run
+    from evabench.audit.runfolder import load_run
     from evabench.spec import load_spec
 
     summary, manifest, _, problems = load_run(run)

@@ -9,9 +9,9 @@ from dataclasses import dataclass
 import numpy as np
 from PIL import Image, ImageDraw
 
-from evabench.render import Camera
-from evabench.scene import LiberoScene
 from evabench.seeding import derive_rng
+from evabench.sim.render import Camera
+from evabench.sim.scene import LiberoScene
 from evabench.spec import Spec
 
 

@@ -19,9 +19,17 @@ from collections import deque
 from typing import Any
 
 from evabench.errors import UserError
-from evabench.executors.local import CLOSE_TIMEOUT, INTERRUPTED_CLOSE_TIMEOUT, MAX_ATTEMPTS
-from evabench.executors.routing import Seat, TaskQueue, hand_out
-from evabench.work import Job, WorkerConfig, WorkerNotStarted, WorkerState, loading_notice, share_the_cpus, start_worker
+from evabench.harness.executors.local import CLOSE_TIMEOUT, INTERRUPTED_CLOSE_TIMEOUT, MAX_ATTEMPTS
+from evabench.harness.executors.routing import Seat, TaskQueue, hand_out
+from evabench.harness.work import (
+    Job,
+    WorkerConfig,
+    WorkerNotStarted,
+    WorkerState,
+    loading_notice,
+    share_the_cpus,
+    start_worker,
+)
 
 
 class _ActorWorker:
@@ -88,7 +96,7 @@ def join(ray, address: str, timeout: float) -> None:
     except ray.exceptions.AuthenticationError:
         raise UserError(f"the Ray cluster at {address} refused this process's authentication: {auth_hint()}") from None
     except (ConnectionError, RuntimeError, ValueError) as exc:
-        from evabench.work import last_line
+        from evabench.harness.work import last_line
 
         raise UserError(f"cannot join the Ray cluster at {address}: {last_line(exc)}") from None
 

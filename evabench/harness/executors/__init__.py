@@ -1,6 +1,6 @@
 """Where episodes run: in this process, in local worker processes, or on a Ray cluster."""
 
-from evabench.executors.local import BatchedExecutor, InlineExecutor, ProcessExecutor
+from evabench.harness.executors.local import BatchedExecutor, InlineExecutor, ProcessExecutor
 
 
 def make_executor(kind: str, config, workers: int = 1, address: str | None = None, ray_timeout: float | None = None):
@@ -9,7 +9,7 @@ def make_executor(kind: str, config, workers: int = 1, address: str | None = Non
     if kind == "batched":
         return BatchedExecutor(config)
     if kind == "ray":
-        from evabench.executors.ray import CONNECT_TIMEOUT, RayExecutor
+        from evabench.harness.executors.ray import CONNECT_TIMEOUT, RayExecutor
 
         return RayExecutor(config, workers, address, CONNECT_TIMEOUT if ray_timeout is None else ray_timeout)
     raise ValueError(f"unknown executor '{kind}'")
