@@ -366,7 +366,7 @@ def test_bad_options_are_refused_with_what_is_allowed(fresh):
         ({"image_keys": {"top": "image"}}, "image_keys must map cameras among agentview, wrist"),
         ({"unnorm_key": "{task}"}, "unnorm_key '{task}' may name only {suite}"),
         ({"preset": "generic", "render_size": 256}, "resize 'none' needs render_size = image_size"),
-        ({"reply_timeout": 0}, "reply_timeout must be > 0"),
+        ({"reply_timeout": 0}, "reply_timeout must be numbers > 0"),
     ):
         with pytest.raises(ValueError, match=message):
             DeployServerPolicy(**{"port": fresh.port, **kwargs})

@@ -780,3 +780,20 @@ def test_remote_policy_talks_to_a_server_using_openpis_codec(openpi_venv, tmp_pa
     finally:
         proc.kill()
         proc.wait(10)
+
+
+@pytest.mark.parametrize("client", ["openpi", "vla-eval", "deploy"])
+@pytest.mark.parametrize(
+    "bad",
+    [{"connect_timeout": 0}, {"reply_timeout": -1.0}, {"retries": 1.5}, {"retries": True}, {"retry_delay": "1"}],
+    ids=["no-connect-time", "negative-reply", "fractional-retries", "boolean-retries", "text-delay"],
+)
+def test_every_remote_client_refuses_bad_connection_options_alike_before_it_connects(client, bad):
+    """The three clients share one ConnectionOptions: the same bad value, the same ValueError, raised before any
+    connection is tried (nothing listens on the port, so a client that tried first would fail otherwise)."""
+    from evabench.policies.deploy import DeployServerPolicy
+    from evabench.policies.vlaeval import VlaEvalPolicy
+
+    make = {"openpi": RemotePolicy, "vla-eval": VlaEvalPolicy, "deploy": DeployServerPolicy}[client]
+    with pytest.raises(ValueError, match=r"^connect_timeout and reply_timeout must be numbers > 0, retries an integer"):
+        make(port=free_port(), **{"retries": 0, "connect_timeout": 0.5, "retry_delay": 0, **bad})

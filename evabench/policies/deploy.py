@@ -116,11 +116,11 @@ from evabench.errors import clip
 from evabench.policies.remote import (
     IMAGE_KEYS,
     ORIENTATIONS,
+    ConnectionOptions,
     RemoteConnectionError,
     RemoteError,
     RemoteServerError,
     RemoteTimeout,
-    check_connection_options,
     libero_state,
     orient,
     resize,
@@ -465,7 +465,7 @@ class DeployServerPolicy:
         unknown = sorted(set(overrides) - set(fields))
         if unknown:
             raise ValueError(f"unknown option(s) {', '.join(unknown)}; a preset's fields are {', '.join(fields)}")
-        check_connection_options(connect_timeout, reply_timeout, retries, retry_delay)
+        self.options = ConnectionOptions(connect_timeout, reply_timeout, retries, retry_delay)
         self.preset = dataclasses.replace(PRESETS[preset], **overrides)
         if "://" in host:
             parts = urlsplit(host)
@@ -476,10 +476,6 @@ class DeployServerPolicy:
         self.port = int(port if port is not None else self.preset.port)
         self.path = path if path.startswith("/") else f"/{path}"
         self.url = f"http://{self.host}:{self.port}{self.path}"
-        self.connect_timeout = float(connect_timeout)
-        self.reply_timeout = float(reply_timeout)
-        self.retries = int(retries)
-        self.retry_delay = float(retry_delay)
         self.interface = PolicyInterface(
             cameras=tuple(Camera(name, *self.preset.render_size) for name in self.preset.image_keys),
             proprio=self.preset.state_key is not None,
@@ -557,10 +553,10 @@ class DeployServerPolicy:
     # -- the connection
 
     def _open(self) -> http.client.HTTPConnection:
-        conn = http.client.HTTPConnection(self.host, self.port, timeout=self.connect_timeout)
+        conn = http.client.HTTPConnection(self.host, self.port, timeout=self.options.connect_timeout)
         try:
             conn.connect()
-            conn.sock.settimeout(self.reply_timeout)
+            conn.sock.settimeout(self.options.reply_timeout)
         except BaseException:
             conn.close()
             raise
@@ -568,9 +564,9 @@ class DeployServerPolicy:
 
     def _connect_initially(self) -> None:
         last: BaseException | None = None
-        for attempt in range(1 + self.retries):
+        for attempt in range(self.options.attempts):
             if attempt:
-                time.sleep(self.retry_delay)
+                time.sleep(self.options.retry_delay)
             try:
                 self._conn = self._open()
                 return
@@ -578,7 +574,7 @@ class DeployServerPolicy:
                 last = exc
         raise RemoteConnectionError(
             f"cannot connect to the deploy server at {self.url} "
-            f"({1 + self.retries} attempt(s), {self.connect_timeout:g} s each): {why(last)}"
+            f"({self.options.attempts} attempt(s), {self.options.connect_timeout:g} s each): {why(last)}"
         )
 
     def _drop(self) -> None:
@@ -589,7 +585,7 @@ class DeployServerPolicy:
 
     def _call(self, body: bytes) -> tuple[int, str, bytes]:
         """POST `body`, reconnecting up to `retries` times; returns (status, reason, reply body)."""
-        if not self._lock.acquire(timeout=self.connect_timeout + self.reply_timeout):
+        if not self._lock.acquire(timeout=self.options.connect_timeout + self.options.reply_timeout):
             raise RemoteError(f"a previous call to {self.url} is still waiting for its reply")
         try:
             return self._exchange(body)
@@ -604,11 +600,11 @@ class DeployServerPolicy:
     def _exchange(self, body: bytes) -> tuple[int, str, bytes]:
         failures: list[BaseException] = []
         stale_allowed = True
-        while len(failures) <= self.retries:
+        while len(failures) <= self.options.retries:
             reused = self._conn is not None
             if not reused:
                 if failures:
-                    time.sleep(self.retry_delay)
+                    time.sleep(self.options.retry_delay)
                 try:
                     self._conn = self._open()
                 except OSError as exc:
@@ -640,7 +636,7 @@ class DeployServerPolicy:
             with contextlib.suppress(OSError, AttributeError):
                 conn.sock.shutdown(socket.SHUT_RDWR)
 
-        timer = threading.Timer(self.reply_timeout, abort)
+        timer = threading.Timer(self.options.reply_timeout, abort)
         timer.daemon = True
         timer.start()
         try:
@@ -650,7 +646,8 @@ class DeployServerPolicy:
         except (TimeoutError, OSError, http.client.HTTPException) as exc:
             if isinstance(exc, TimeoutError) or expired.is_set():
                 raise RemoteTimeout(
-                    f"no reply from the deploy server at {self.url} within {self.reply_timeout:g} s (reply_timeout)"
+                    f"no reply from the deploy server at {self.url} within {self.options.reply_timeout:g} s "
+                    "(reply_timeout)"
                 ) from None
             raise
         finally:

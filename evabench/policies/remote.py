@@ -63,7 +63,7 @@ import socket
 import threading
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from typing import Any
 
 import mujoco
@@ -254,10 +254,42 @@ def why(exc: BaseException | None) -> str:
     return f"{type(exc).__name__}: {text}" if type(exc).__name__ not in text else text
 
 
-def check_connection_options(connect_timeout: float, reply_timeout: float, retries: int, retry_delay: float) -> None:
-    """The checks every remote client makes of its timeouts and retries (raises ValueError)."""
-    if connect_timeout <= 0 or reply_timeout <= 0 or retries < 0 or retry_delay < 0:
-        raise ValueError("connect_timeout and reply_timeout must be > 0, retries and retry_delay >= 0")
+@dataclass(frozen=True)
+class ConnectionOptions:
+    """How every remote client (openpi, vla-eval, HTTP deploy) talks to its server: `connect_timeout` (s) to
+    open a connection, `reply_timeout` (s) for each reply, and a refused or lost connection retried up to
+    `retries` times, `retry_delay` (s) apart. The clients take these as keyword arguments (a submission's
+    kwargs) and hold them as one of these; a bad value raises ValueError as the client is made."""
+
+    connect_timeout: float = 10.0
+    reply_timeout: float = 60.0
+    retries: int = 2
+    retry_delay: float = 1.0
+
+    def __post_init__(self) -> None:
+        def number(value) -> bool:
+            return isinstance(value, int | float) and not isinstance(value, bool)
+
+        timeouts_ok = number(self.connect_timeout) and number(self.reply_timeout) and number(self.retry_delay)
+        if not (
+            timeouts_ok
+            and self.connect_timeout > 0
+            and self.reply_timeout > 0
+            and self.retry_delay >= 0
+            and isinstance(self.retries, int)
+            and not isinstance(self.retries, bool)
+            and self.retries >= 0
+        ):
+            raise ValueError(
+                "connect_timeout and reply_timeout must be numbers > 0, retries an integer >= 0 and retry_delay a "
+                f"number >= 0 (got {self.connect_timeout!r}, {self.reply_timeout!r}, {self.retries!r}, "
+                f"{self.retry_delay!r})"
+            )
+
+    @property
+    def attempts(self) -> int:
+        """Tries in all: the first and each retry."""
+        return 1 + self.retries
 
 
 def websocket_uri(host: str, port: int | None) -> str:
@@ -316,16 +348,12 @@ class RemotePolicy:
             raise ValueError(f"cameras must be distinct names among {', '.join(IMAGE_KEYS)} (got {list(cameras)})")
         if image_orientation not in ORIENTATIONS:
             raise ValueError(f"unknown image_orientation '{image_orientation}' (choose {', '.join(ORIENTATIONS)})")
-        check_connection_options(connect_timeout, reply_timeout, retries, retry_delay)
+        self.options = ConnectionOptions(connect_timeout, reply_timeout, retries, retry_delay)
         self.uri = websocket_uri(host, port)
         self.cameras = tuple(cameras)
         self.image_size = size_option(image_size, "image_size")
         self.render_size = size_option(render_size, "render_size") if render_size is not None else self.image_size
         self.image_orientation = image_orientation
-        self.connect_timeout = float(connect_timeout)
-        self.reply_timeout = float(reply_timeout)
-        self.retries = int(retries)
-        self.retry_delay = float(retry_delay)
         self.api_key = api_key
 
         self.metadata: dict[str, Any] = {}
@@ -409,14 +437,14 @@ class RemotePolicy:
             self.uri,
             compression=None,
             max_size=None,
-            open_timeout=self.connect_timeout,
+            open_timeout=self.options.connect_timeout,
             close_timeout=1.0,
             ping_interval=None,  # a model may hold the server busy; replies are bounded by reply_timeout instead
             additional_headers=headers,
             **CONNECT_OPTIONS,
         )
         try:
-            first = ws.recv(timeout=self.connect_timeout)
+            first = ws.recv(timeout=self.options.connect_timeout)
             if isinstance(first, str):
                 raise RemoteServerError(f"{self.uri} sent text instead of its metadata: {first[-2000:]}")
             metadata = wire.unpackb(first)
@@ -427,9 +455,9 @@ class RemotePolicy:
 
     def _connect_initially(self) -> None:
         last: BaseException | None = None
-        for attempt in range(1 + self.retries):
+        for attempt in range(self.options.attempts):
             if attempt:
-                time.sleep(self.retry_delay)
+                time.sleep(self.options.retry_delay)
             try:
                 self._ws, self.metadata = self._open()
                 self._fresh = True
@@ -438,7 +466,7 @@ class RemotePolicy:
                 last = exc
         raise RemoteConnectionError(
             f"cannot connect to the policy server at {self.uri} "
-            f"({1 + self.retries} attempt(s), {self.connect_timeout:g} s each): {why(last)}"
+            f"({self.options.attempts} attempt(s), {self.options.connect_timeout:g} s each): {why(last)}"
         )
 
     def _drop(self, graceful: bool = False) -> None:
@@ -454,7 +482,7 @@ class RemotePolicy:
 
     def _call(self, build, *, resets: bool) -> dict[str, Any]:
         """Send build()'s message and return the reply, reconnecting up to `retries` times; raises RemoteError."""
-        if not self._lock.acquire(timeout=self.connect_timeout + self.reply_timeout):
+        if not self._lock.acquire(timeout=self.options.connect_timeout + self.options.reply_timeout):
             raise RemoteError(f"a previous call to {self.uri} is still waiting for its reply")
         try:
             return self._exchange(build, resets)
@@ -468,10 +496,10 @@ class RemotePolicy:
 
     def _exchange(self, build, resets: bool) -> dict[str, Any]:
         failures: list[BaseException] = []
-        for attempt in range(1 + self.retries):
+        for attempt in range(self.options.attempts):
             if self._ws is None:
                 if attempt:
-                    time.sleep(self.retry_delay)
+                    time.sleep(self.options.retry_delay)
                 try:
                     self._ws, self.metadata = self._open()
                 except CONNECTION_ERRORS as exc:
@@ -483,10 +511,11 @@ class RemotePolicy:
                 message[RESET_KEY] = task_to_wire(self._task)
             try:
                 self._send(wire.packb(message))
-                reply = self._ws.recv(timeout=self.reply_timeout)
+                reply = self._ws.recv(timeout=self.options.reply_timeout)
             except TimeoutError:
                 raise RemoteTimeout(
-                    f"no reply from the policy server at {self.uri} within {self.reply_timeout:g} s (reply_timeout)"
+                    f"no reply from the policy server at {self.uri} within {self.options.reply_timeout:g} s "
+                    "(reply_timeout)"
                 ) from None
             except CONNECTION_ERRORS as exc:
                 self._drop()
@@ -511,4 +540,4 @@ class RemotePolicy:
 
     def _send(self, payload: bytes) -> None:
         """Send one message; a peer that stops reading cannot block it past reply_timeout."""
-        send_within(self._ws, payload, self.reply_timeout)
+        send_within(self._ws, payload, self.options.reply_timeout)

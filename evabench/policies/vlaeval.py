@@ -107,11 +107,11 @@ from evabench import __version__
 from evabench.policies.remote import (
     CONNECT_OPTIONS,
     CONNECTION_ERRORS,
+    ConnectionOptions,
     RemoteConnectionError,
     RemoteError,
     RemoteServerError,
     RemoteTimeout,
-    check_connection_options,
     orient,
     quat_to_axis_angle,
     resize_with_pad,
@@ -308,7 +308,7 @@ class VlaEvalPolicy:
     ):
         if image_format not in IMAGE_FORMATS:
             raise ValueError(f"unknown image_format '{image_format}' (choose {', '.join(IMAGE_FORMATS)})")
-        check_connection_options(connect_timeout, reply_timeout, retries, retry_delay)
+        self.options = ConnectionOptions(connect_timeout, reply_timeout, retries, retry_delay)
         if execute_steps is not None and (not isinstance(execute_steps, int) or execute_steps < 1):
             raise ValueError(f"execute_steps must be a positive integer or null (got {execute_steps!r})")
         self.uri = websocket_uri(host, port)
@@ -316,10 +316,6 @@ class VlaEvalPolicy:
         self.render_size = size_option(render_size, "render_size") if render_size is not None else self.image_size
         self.image_format = image_format
         self.binarize_gripper = bool(binarize_gripper)
-        self.connect_timeout = float(connect_timeout)
-        self.reply_timeout = float(reply_timeout)
-        self.retries = int(retries)
-        self.retry_delay = float(retry_delay)
 
         self._connections: dict[int, _Connection] = {}
         self._slot = 0
@@ -368,14 +364,14 @@ class VlaEvalPolicy:
         with self._locked():
             self._slot = task.slot
             failures: list[BaseException] = []
-            for attempt in range(1 + self.retries):
+            for attempt in range(self.options.attempts):
                 if attempt:
-                    time.sleep(self.retry_delay)
+                    time.sleep(self.options.retry_delay)
                 try:
                     connection = self._connections.get(task.slot) or self._open_slot(task.slot)
                     self._end(connection)
                     seq = connection.next_seq()
-                    send_within(connection.ws, pack(EPISODE_START, task_payload(task), seq), self.reply_timeout)
+                    send_within(connection.ws, pack(EPISODE_START, task_payload(task), seq), self.options.reply_timeout)
                 except (*CONNECTION_ERRORS, RemoteConnectionError) as exc:
                     self._drop(task.slot)
                     failures.append(exc)
@@ -384,7 +380,7 @@ class VlaEvalPolicy:
                 return
             raise RemoteConnectionError(
                 f"cannot start an episode on the vla-eval server at {self.uri} "
-                f"({1 + self.retries} attempt(s)): {why(failures[-1])}"
+                f"({self.options.attempts} attempt(s)): {why(failures[-1])}"
             )
 
     def act(self, observation: Observation) -> np.ndarray:
@@ -439,7 +435,9 @@ class VlaEvalPolicy:
 
     @contextlib.contextmanager
     def _locked(self) -> Iterator[None]:
-        if not self._lock.acquire(timeout=self.connect_timeout * (1 + self.retries) + self.reply_timeout):
+        if not self._lock.acquire(
+            timeout=self.options.connect_timeout * self.options.attempts + self.options.reply_timeout
+        ):
             raise RemoteError(f"a previous call to {self.uri} is still waiting for its reply")
         try:
             yield
@@ -464,10 +462,10 @@ class VlaEvalPolicy:
                     seq,
                     image_format=self.image_format,
                 )
-                self._guard(lambda c=connection, m=message: send_within(c.ws, m, self.reply_timeout))
+                self._guard(lambda c=connection, m=message: send_within(c.ws, m, self.options.reply_timeout))
                 connection.observations += 1
                 pending.append((connection, seq))
-            deadline = time.monotonic() + self.reply_timeout
+            deadline = time.monotonic() + self.options.reply_timeout
             replies = [self._guard(lambda c=c, s=s: self._receive(c, s, deadline)) for c, s in pending]
         except BaseException:
             # A timeout, a signal (the episode loop's call timeout) or an error reply leaves these connections
@@ -483,7 +481,8 @@ class VlaEvalPolicy:
             return fn()
         except TimeoutError:
             raise RemoteTimeout(
-                f"no reply from the vla-eval server at {self.uri} within {self.reply_timeout:g} s (reply_timeout)"
+                f"no reply from the vla-eval server at {self.uri} within {self.options.reply_timeout:g} s "
+                "(reply_timeout)"
             ) from None
         except CONNECTION_ERRORS as exc:
             what = "lost the connection to" if isinstance(exc, ConnectionClosed) else "cannot reach"
@@ -538,7 +537,7 @@ class VlaEvalPolicy:
             self.uri,
             compression=None,
             max_size=None,
-            open_timeout=self.connect_timeout,
+            open_timeout=self.options.connect_timeout,
             close_timeout=1.0,
             ping_interval=None,  # a model may hold the server busy; replies are bounded by reply_timeout instead
             **CONNECT_OPTIONS,
@@ -547,8 +546,8 @@ class VlaEvalPolicy:
             connection = _Connection(ws=ws, hello={})
             hello = {"harness_version": f"evabench {__version__}", "protocol_version": PROTOCOL_VERSION}
             seq = connection.next_seq()
-            send_within(ws, pack(HELLO, hello, seq), self.connect_timeout)
-            data = ws.recv(timeout=self.connect_timeout)
+            send_within(ws, pack(HELLO, hello, seq), self.options.connect_timeout)
+            data = ws.recv(timeout=self.options.connect_timeout)
             if isinstance(data, str):
                 raise RemoteServerError(f"{self.uri} sent text instead of its hello: {data[-2000:]}")
             kind, payload, _ = unpack(data)
@@ -576,16 +575,16 @@ class VlaEvalPolicy:
     def _connect(self, slot: int) -> _Connection:
         """Open `slot`'s connection, with `retries`; raises RemoteConnectionError naming the server."""
         last: BaseException | None = None
-        for attempt in range(1 + self.retries):
+        for attempt in range(self.options.attempts):
             if attempt:
-                time.sleep(self.retry_delay)
+                time.sleep(self.options.retry_delay)
             try:
                 return self._open_slot(slot)
             except CONNECTION_ERRORS as exc:
                 last = exc
         raise RemoteConnectionError(
             f"cannot connect to the vla-eval server at {self.uri} "
-            f"({1 + self.retries} attempt(s), {self.connect_timeout:g} s each): {why(last)}"
+            f"({self.options.attempts} attempt(s), {self.options.connect_timeout:g} s each): {why(last)}"
         )
 
     def _end(self, connection: _Connection) -> None:
@@ -594,7 +593,7 @@ class VlaEvalPolicy:
             return
         ended = {"episode": connection.task.episode, "observations": connection.observations}
         connection.task = connection.start_seq = None
-        send_within(connection.ws, pack(EPISODE_END, ended, connection.next_seq()), self.reply_timeout)
+        send_within(connection.ws, pack(EPISODE_END, ended, connection.next_seq()), self.options.reply_timeout)
 
     def _drop(self, slot: int, graceful: bool = False) -> None:
         connection = self._connections.pop(slot, None)
