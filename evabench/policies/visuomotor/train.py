@@ -201,9 +201,6 @@ def train(
 ) -> Path:
     """Train (or resume training) and return the weights file."""
     import torch
-    from torch.nn import functional as F
-
-    from evabench.policies.visuomotor.model import UNKNOWN, ModelConfig, VisuomotorNet, pixels, words
 
     torch.set_num_threads(config.threads)
     torch.use_deterministic_algorithms(True)
@@ -211,6 +208,45 @@ def train(
     out.mkdir(parents=True, exist_ok=True)
     began = time.perf_counter()
     demos = load_demos(folders, cameras, config.include_failures, config.image_size)
+    net, model_config = _network(demos, config, cameras, init)
+    validation = demos.demo % VALIDATION_EVERY == VALIDATION_EVERY - 1
+    train_rows, val_rows = np.flatnonzero(~validation), np.flatnonzero(validation)
+    if len(train_rows) == 0:
+        raise UserError("the demonstrations have no steps to train on")
+    if init is None:  # a network trained on from `init` keeps the normalization it learned with
+        net.proprio_mean.copy_(torch.from_numpy(demos.proprio[train_rows].mean(0)))
+        net.proprio_std.copy_(torch.from_numpy(demos.proprio[train_rows].std(0) + 1e-3))
+    fitting = _Fitting(net, demos, config, cameras, train_rows)
+    data_sha = file_digest(demos.files)
+    checkpoint_path = out / CHECKPOINT_FILE
+    first_epoch, log = fitting.resume(checkpoint_path, data_sha, stream)
+    stream.write(
+        f"{len(demos)} steps from {int(demos.demo.max()) + 1} demos in {len(demos.files)} files "
+        f"({len(train_rows)} train, {len(val_rows)} validation); {fitting.total_steps} gradient steps\n"
+    )
+    for epoch in range(first_epoch, config.epochs):
+        log.append(fitting.epoch(epoch, val_rows, stream))
+        row = log[-1]
+        stream.write(
+            f"\repoch {epoch + 1}/{config.epochs}: train {row['train_loss']:.4f} (arm {row['train_arm_mse']:.4f}, "
+            f"gripper {row['train_gripper_bce']:.4f}), validation {row['val_loss']:.4f}, {row['seconds']:.0f} s\x1b[K\n"
+        )
+        _save_atomic(torch, {"config": model_config.to_json(), "state_dict": net.state_dict()}, out / WEIGHTS_FILE)
+        _save_atomic(torch, {**fitting.state(), "epoch": epoch + 1, "log": log, "data_sha256": data_sha,
+                             "train_config": asdict(config)}, checkpoint_path)  # fmt: skip
+        write_log(log, out)
+    _write_record(out, demos, data_sha, config, init, began, log)
+    write_submission(out, model_config, config)
+    return out / WEIGHTS_FILE
+
+
+def _network(demos: Demos, config: TrainConfig, cameras: Sequence[str], init: Path | None):
+    """The network for these demonstrations (its vocabulary their instructions' words), from `init`'s weights
+    when given (whose model configuration must match); returns (network, model configuration)."""
+    import torch
+
+    from evabench.policies.visuomotor.model import UNKNOWN, ModelConfig, VisuomotorNet, words
+
     vocab = (UNKNOWN, *sorted({w for text in demos.instructions for w in words(text)}))
     model_config = ModelConfig(
         cameras=tuple(cameras),
@@ -226,109 +262,114 @@ def train(
         if ModelConfig.from_json(saved["config"]) != model_config:
             raise UserError(f"{init}: its model configuration differs from this training's")
         net.load_state_dict(saved["state_dict"])
-    validation = demos.demo % VALIDATION_EVERY == VALIDATION_EVERY - 1
-    train_rows = np.flatnonzero(~validation)
-    val_rows = np.flatnonzero(validation)
-    if len(train_rows) == 0:
-        raise UserError("the demonstrations have no steps to train on")
-    if init is None:  # a network trained on from `init` keeps the normalization it learned with
-        net.proprio_mean.copy_(torch.from_numpy(demos.proprio[train_rows].mean(0)))
-        net.proprio_std.copy_(torch.from_numpy(demos.proprio[train_rows].std(0) + 1e-3))
-    tokens = [net.tokens(text) for text in demos.instructions]
-    optimizer = torch.optim.AdamW(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
-    batches = math.ceil(len(train_rows) / config.batch_size)
-    total_steps = config.epochs * batches
-    schedule = torch.optim.lr_scheduler.LambdaLR(
-        optimizer, lambda step: 0.5 * (1 + math.cos(math.pi * min(step, total_steps) / total_steps))
-    )
-    data_sha = file_digest(demos.files)
-    first_epoch, log = 0, []
-    checkpoint_path = out / CHECKPOINT_FILE
-    if checkpoint_path.exists():
-        checkpoint = torch.load(checkpoint_path, map_location="cpu", weights_only=True)
-        if checkpoint["data_sha256"] != data_sha or checkpoint["train_config"] != asdict(config):
-            raise UserError(f"{checkpoint_path} belongs to another training (data or options differ); remove it")
-        net.load_state_dict(checkpoint["state_dict"])
-        optimizer.load_state_dict(checkpoint["optimizer"])
-        schedule.load_state_dict(checkpoint["schedule"])
-        first_epoch, log = int(checkpoint["epoch"]), list(checkpoint["log"])
-        stream.write(f"resuming after epoch {first_epoch}\n")
-    stream.write(
-        f"{len(demos)} steps from {int(demos.demo.max()) + 1} demos in {len(demos.files)} files "
-        f"({len(train_rows)} train, {len(val_rows)} validation); {total_steps} gradient steps\n"
-    )
+    return net, model_config
 
-    def batch_tensors(rows: np.ndarray, rng: np.random.Generator | None):
-        images = {}
-        for camera in cameras:
+
+class _Fitting:
+    """The optimization of one training: AdamW on a cosine schedule over the training rows, an epoch at a time,
+    each epoch's order and image shifts drawn from the seed and the epoch alone (so a resumed training is the
+    uninterrupted one)."""
+
+    def __init__(self, net, demos: Demos, config: TrainConfig, cameras: Sequence[str], train_rows: np.ndarray):
+        import torch
+
+        self.net, self.demos, self.config, self.cameras, self.train_rows = net, demos, config, cameras, train_rows
+        self.tokens = [net.tokens(text) for text in demos.instructions]
+        self.optimizer = torch.optim.AdamW(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+        self.batches = math.ceil(len(train_rows) / config.batch_size)
+        self.total_steps = total = config.epochs * self.batches
+        self.schedule = torch.optim.lr_scheduler.LambdaLR(
+            self.optimizer, lambda step: 0.5 * (1 + math.cos(math.pi * min(step, total) / total))
+        )
+
+    def state(self) -> dict:
+        return {
+            "state_dict": self.net.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "schedule": self.schedule.state_dict(),
+        }
+
+    def resume(self, path: Path, data_sha: str, stream) -> tuple[int, list[dict]]:
+        """(the first epoch to train, the log so far): from the checkpoint at `path` when there is one, which
+        must belong to this training (the same data and options)."""
+        import torch
+
+        if not path.exists():
+            return 0, []
+        checkpoint = torch.load(path, map_location="cpu", weights_only=True)
+        if checkpoint["data_sha256"] != data_sha or checkpoint["train_config"] != asdict(self.config):
+            raise UserError(f"{path} belongs to another training (data or options differ); remove it")
+        self.net.load_state_dict(checkpoint["state_dict"])
+        self.optimizer.load_state_dict(checkpoint["optimizer"])
+        self.schedule.load_state_dict(checkpoint["schedule"])
+        stream.write(f"resuming after epoch {int(checkpoint['epoch'])}\n")
+        return int(checkpoint["epoch"]), list(checkpoint["log"])
+
+    def losses(self, rows: np.ndarray, rng: np.random.Generator | None):
+        """(arm MSE, gripper BCE) of the network on `rows`, their images shifted by `rng` when given."""
+        import torch
+        from torch.nn import functional as F
+
+        from evabench.policies.visuomotor.model import pixels
+
+        demos, images = self.demos, {}
+        for camera in self.cameras:
             raw = demos.images[camera][rows]
             if rng is not None:
-                raw = shifted(raw, config.shift, rng)
+                raw = shifted(raw, self.config.shift, rng)
             images[camera] = pixels(raw)
-        language = net.embed([tokens[i] for i in demos.instruction[rows]])
-        return images, torch.from_numpy(demos.proprio[rows]), language, torch.from_numpy(demos.actions[rows])
-
-    def losses(rows: np.ndarray, rng: np.random.Generator | None):
-        images, proprio, language, target = batch_tensors(rows, rng)
-        output = net(images, proprio, language)
+        language = self.net.embed([self.tokens[i] for i in demos.instruction[rows]])
+        target = torch.from_numpy(demos.actions[rows])
+        output = self.net(images, torch.from_numpy(demos.proprio[rows]), language)
         arm = F.mse_loss(output[:, :6], target[:, :6])
         gripper = F.binary_cross_entropy_with_logits(output[:, 6], (target[:, 6] > 0).float())
         return arm, gripper
 
-    for epoch in range(first_epoch, config.epochs):
+    def epoch(self, epoch: int, val_rows: np.ndarray, stream) -> dict:
+        """Train one epoch, then validate; returns its log row."""
+        config = self.config
         rng = derive_rng(config.seed, "train", epoch)
-        order = rng.permutation(train_rows)
-        net.train()
+        order = rng.permutation(self.train_rows)
+        self.net.train()
         sums = np.zeros(3)
-        epoch_began = time.perf_counter()
-        for b in range(batches):
+        began = time.perf_counter()
+        for b in range(self.batches):
             rows = order[b * config.batch_size : (b + 1) * config.batch_size]
-            arm, gripper = losses(rows, rng)
+            arm, gripper = self.losses(rows, rng)
             loss = arm + config.gripper_weight * gripper
-            optimizer.zero_grad()
+            self.optimizer.zero_grad()
             loss.backward()
-            optimizer.step()
-            schedule.step()
+            self.optimizer.step()
+            self.schedule.step()
             sums += [loss.item() * len(rows), arm.item() * len(rows), gripper.item() * len(rows)]
-            _progress(stream, epoch, config.epochs, b + 1, batches, sums[0] / ((b + 1) * config.batch_size),
-                      time.perf_counter() - epoch_began)  # fmt: skip
-        train_loss, train_arm, train_gripper = (float(x) for x in sums / len(train_rows))
-        val_arm, val_gripper = _validate(net, val_rows, config.batch_size, losses)
-        log.append({"epoch": epoch + 1, "lr": float(schedule.get_last_lr()[0]), "train_loss": train_loss,
-                    "train_arm_mse": train_arm, "train_gripper_bce": train_gripper,
-                    "val_loss": val_arm + config.gripper_weight * val_gripper, "val_arm_mse": val_arm,
-                    "val_gripper_bce": val_gripper, "seconds": time.perf_counter() - epoch_began})  # fmt: skip
-        stream.write(
-            f"\repoch {epoch + 1}/{config.epochs}: train {train_loss:.4f} (arm {train_arm:.4f}, gripper "
-            f"{train_gripper:.4f}), validation {log[-1]['val_loss']:.4f}, {log[-1]['seconds']:.0f} s\x1b[K\n"
-        )
-        _save_atomic(torch, {"config": model_config.to_json(), "state_dict": net.state_dict()}, out / WEIGHTS_FILE)
-        _save_atomic(torch, {"state_dict": net.state_dict(), "optimizer": optimizer.state_dict(),
-                             "schedule": schedule.state_dict(), "epoch": epoch + 1, "log": log,
-                             "data_sha256": data_sha, "train_config": asdict(config)}, checkpoint_path)  # fmt: skip
-        write_log(log, out)
-    write_atomic(
-        out / "train.json",
-        json.dumps(
-            {
-                "data": [str(f) for f in demos.files],
-                "data_sha256": data_sha,
-                "steps": len(demos),
-                "demos": int(demos.demo.max()) + 1,
-                **demos.data_summary(),
-                "train_config": asdict(config),
-                "init": str(init) if init else None,
-                "torch": torch.__version__,
-                "seconds_this_call": round(time.perf_counter() - began, 1),
-                "seconds_training": round(sum(row["seconds"] for row in log), 1),
-                "weights_sha256": file_digest([out / WEIGHTS_FILE]),
-            },
-            indent=2,
-        )
-        + "\n",
-    )
-    write_submission(out, model_config, config)
-    return out / WEIGHTS_FILE
+            _progress(stream, epoch, config.epochs, b + 1, self.batches, sums[0] / ((b + 1) * config.batch_size),
+                      time.perf_counter() - began)  # fmt: skip
+        train_loss, train_arm, train_gripper = (float(x) for x in sums / len(self.train_rows))
+        val_arm, val_gripper = _validate(self.net, val_rows, config.batch_size, self.losses)
+        return {"epoch": epoch + 1, "lr": float(self.schedule.get_last_lr()[0]), "train_loss": train_loss,
+                "train_arm_mse": train_arm, "train_gripper_bce": train_gripper,
+                "val_loss": val_arm + config.gripper_weight * val_gripper, "val_arm_mse": val_arm,
+                "val_gripper_bce": val_gripper, "seconds": time.perf_counter() - began}  # fmt: skip
+
+
+def _write_record(out: Path, demos: Demos, data_sha: str, config: TrainConfig, init, began: float, log) -> None:
+    """train.json: what the weights were trained on (files, steps, init states and mix) and how."""
+    import torch
+
+    record = {
+        "data": [str(f) for f in demos.files],
+        "data_sha256": data_sha,
+        "steps": len(demos),
+        "demos": int(demos.demo.max()) + 1,
+        **demos.data_summary(),
+        "train_config": asdict(config),
+        "init": str(init) if init else None,
+        "torch": torch.__version__,
+        "seconds_this_call": round(time.perf_counter() - began, 1),
+        "seconds_training": round(sum(row["seconds"] for row in log), 1),
+        "weights_sha256": file_digest([out / WEIGHTS_FILE]),
+    }
+    write_atomic(out / "train.json", json.dumps(record, indent=2) + "\n")
 
 
 SUBMISSION_NOTES = (
