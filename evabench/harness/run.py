@@ -550,42 +550,15 @@ def _run_benchmark(
     Campaign(spec, selection).check_selection()
     episodes_path = out / "episodes.jsonl"
     manifest = resuming.manifest(spec, submission, only)
-    done: dict[str, dict[str, Any]] = {}
-    repairs: list[str] = []
-    if resume:
-        resuming.check_unchanged(out, manifest)
-        done, torn = resuming.read_for_resume(episodes_path)
-        if torn:  # said whatever --quiet asks, and recorded in the session
-            repairs.append(f"dropped the torn last line of episodes.jsonl ({torn} bytes): its episode runs again")
-            print(f"note: {out}: {repairs[-1]}", file=sys.stderr)
-        if progress:
-            print(f"resuming {out}: {len(done)} episodes recorded")
-    elif (out / resuming.MANIFEST).exists() or (episodes_path.exists() and episodes_path.stat().st_size > 0):
-        raise UserError(f"{out} already holds a run; continue it with --resume or choose another --out")
+    done, repairs = _recorded_before(out, manifest, resume, progress)
     config = WorkerConfig(spec_path=Path(spec_path).resolve(), submission_path=submission.folder)
     # The executor first: one that refuses the policy (or a missing Ray) leaves no run folder behind.
     pool = make_executor(executor, config, workers, address, ray_timeout)
-    if not resume:
-        try:
-            resuming.write_manifest(out, manifest)
-        except OSError as exc:
-            pool.close()
-            raise UserError(f"cannot write the run folder {out}: {exc.strerror or exc}") from None
     try:
-        sessions = resuming.begin_session(out, len(done), started, code, repairs)
-    except OSError as exc:
+        sessions = _begin_session(out, manifest, len(done), started, code, repairs, resume)
+    except BaseException:
         pool.close()
-        raise _cannot_write(exc) from None
-    if resume:
-        here = sessions[-1]["machine"]["cpu"]
-        elsewhere = resuming.other_cpus(sessions[:-1], here)
-        if elsewhere:
-            print(
-                f"warning: {out} was recorded so far on {' and '.join(repr(c) for c in elsewhere)}, and this machine "
-                f"is {here!r}: its episodes may differ from theirs in their last digits, and `evabench "
-                "verify` will compare outcomes only",
-                file=sys.stderr,
-            )
+        raise
     campaign = Campaign(spec, selection, done=done)
     total = campaign.upper_bound()
     if progress:
@@ -640,6 +613,58 @@ def _run_benchmark(
     except OSError as exc:
         raise _cannot_write(exc) from None
     return summary
+
+
+def _recorded_before(
+    out: Path, manifest: dict[str, Any], resume: bool, progress: bool
+) -> tuple[dict[str, dict[str, Any]], list[str]]:
+    """The episodes `out` holds already, by key, and what was mended to read them (a torn last line dropped);
+    nothing when the run is new, and a refusal when it is new but `out` holds a run."""
+    from evabench.harness import resume as resuming
+
+    episodes_path = out / "episodes.jsonl"
+    if not resume:
+        if (out / resuming.MANIFEST).exists() or (episodes_path.exists() and episodes_path.stat().st_size > 0):
+            raise UserError(f"{out} already holds a run; continue it with --resume or choose another --out")
+        return {}, []
+    resuming.check_unchanged(out, manifest)
+    done, torn = resuming.read_for_resume(episodes_path)
+    repairs = []
+    if torn:  # said whatever --quiet asks, and recorded in the session
+        repairs.append(f"dropped the torn last line of episodes.jsonl ({torn} bytes): its episode runs again")
+        print(f"note: {out}: {repairs[-1]}", file=sys.stderr)
+    if progress:
+        print(f"resuming {out}: {len(done)} episodes recorded")
+    return done, repairs
+
+
+def _begin_session(
+    out: Path, manifest: dict[str, Any], recorded: int, started, code: dict[str, Any], repairs: list[str], resume: bool
+) -> list[dict[str, Any]]:
+    """Write a new run's manifest and record this invocation's session; returns every session. A resumed run
+    recorded so far on another CPU model is warned about: its episodes may differ in their last digits."""
+    from evabench.harness import resume as resuming
+
+    if not resume:
+        try:
+            resuming.write_manifest(out, manifest)
+        except OSError as exc:
+            raise UserError(f"cannot write the run folder {out}: {exc.strerror or exc}") from None
+    try:
+        sessions = resuming.begin_session(out, recorded, started, code, repairs)
+    except OSError as exc:
+        raise _cannot_write(exc) from None
+    if resume:
+        here = sessions[-1]["machine"]["cpu"]
+        elsewhere = resuming.other_cpus(sessions[:-1], here)
+        if elsewhere:
+            print(
+                f"warning: {out} was recorded so far on {' and '.join(repr(c) for c in elsewhere)}, and this machine "
+                f"is {here!r}: its episodes may differ from theirs in their last digits, and `evabench "
+                "verify` will compare outcomes only",
+                file=sys.stderr,
+            )
+    return sessions
 
 
 def _cannot_write(exc: OSError, path: Path | None = None) -> UserError:
