@@ -7,7 +7,7 @@ import pytest
 import yaml
 
 import evabench  # noqa: F401  (chooses MuJoCo's GL backend before any test imports mujoco)
-from tests.helpers import LONGEST_FIRST, SMOKE, SPECS
+from tests.helpers import GOOD, LONGEST_FIRST, SMOKE, SPECS, TINY
 
 
 def pytest_collection_modifyitems(items):
@@ -75,3 +75,14 @@ def copy(finished, tmp_path):
     target = tmp_path / "run"
     shutil.copytree(finished, target)
     return target
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    """The tiny spec's patch episodes run undisturbed in this process (no frames): what a run stopped by a signal
+    or a worker's death must resume to."""
+    from evabench.harness.run import run_benchmark
+
+    out = tmp_path_factory.mktemp("uninterrupted")
+    run_benchmark(TINY, GOOD, out, only="variation=patch", frames=False)
+    return out

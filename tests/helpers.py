@@ -8,6 +8,7 @@ from __future__ import annotations
 import signal
 import socket
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -67,3 +68,58 @@ def kill(proc: subprocess.Popen) -> None:
         proc.send_signal(signal.SIGCONT)
         proc.kill()
     proc.wait(10)
+
+
+def start_run(out, *extra):
+    """`evabench run` of the tiny spec on the good plugin into `out`, as a process (--quiet), its output piped."""
+    return subprocess.Popen(
+        [sys.executable, "-m", "evabench.cli", "run", str(TINY), "--submission", str(GOOD), "--out", str(out),
+         "--quiet", *extra],
+        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+
+
+def lines(path):
+    """Lines in a file (0 when it does not exist yet)."""
+    return path.read_text().count("\n") if path.exists() else 0
+
+
+def children_of(pid):
+    """The PIDs of the processes whose parent is `pid`, from /proc."""
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            out.append(int(stat.parent.name))
+    return out
+
+
+def alive(pid):
+    """`pid` runs (a zombie does not count)."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def cli(*args):
+    """`evabench ARGS` as a process in the repository, its output captured."""
+    return subprocess.run([sys.executable, "-m", "evabench.cli", *args], cwd=REPO, capture_output=True, text=True)
+
+
+def tree(folder):
+    """Every file under `folder`: its path relative to `folder` -> its bytes."""
+    return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def add_result(run, results, *wrapper):
+    """`evabench add-result` of `run` (the good plugin, --sample 0 --partial) into `results`, run under `wrapper`
+    (e.g. strace) when given."""
+    return subprocess.run(
+        [*wrapper, sys.executable, "-m", "evabench.cli", "add-result", str(run), "--submission", str(GOOD),
+         "--results", str(results), "--sample", "0", "--partial"],
+        cwd=REPO, capture_output=True, text=True,
+    )  # fmt: skip

@@ -1,12 +1,9 @@
 """The HTTP deploy-server client against a fake OpenVLA-style server (FastAPI + json-numpy + uvicorn) on loopback."""
 
-import http.client
 import os
 import shutil
-import signal
 import subprocess
 import sys
-import threading
 import time
 
 import json_numpy
@@ -14,14 +11,15 @@ import numpy as np
 import pytest
 import yaml
 
-from evabench.harness.episode import PolicyTimeout, call_with_timeout, run_episode
+from evabench.harness.episode import run_episode
 from evabench.policies import deploy
 from evabench.policies.deploy import DeployServerPolicy
-from evabench.policies.remote import RemoteConnectionError, RemoteServerError, RemoteTimeout, libero_state, orient
+from evabench.policies.remote import RemoteServerError, RemoteTimeout, libero_state, orient
 from evabench.policy import load_policy, task_context
 from evabench.sim.render import Camera, Drawing
 from evabench.sim.scene import LiberoScene, Observation
-from tests.helpers import REPO, free_port, freeze, kill
+from tests.helpers import REPO
+from tests.servers import FakeDeployServer
 
 EXAMPLE = REPO / "examples" / "http-deploy"
 MINI_SMOKE = REPO / "tests" / "specs" / "mini-smoke.yaml"
@@ -31,145 +29,6 @@ CHUNK_GRIPPERS = [0.0, 0.2, 0.49, 0.5, 0.51, 0.8, 1.0, 0.9]
 """The raw gripper values of the fake server's chunk, and what OpenVLA's LIBERO eval makes of them
 (normalize_gripper_action(binarize=True), then invert_gripper_action): -sign(2g - 1)."""
 CHUNK_GRIPPERS_EXECUTED = [1.0, 1.0, 1.0, 0.0, -1.0, -1.0, -1.0, -1.0]
-
-SERVER_SCRIPT = r'''
-"""A fake deploy server built as vla-scripts/deploy.py builds its own: json-numpy patched in, FastAPI, uvicorn."""
-import json_numpy
-
-json_numpy.patch()
-import socket
-import sys
-import time
-from typing import Any, Dict
-
-import numpy as np
-import uvicorn
-from fastapi import FastAPI
-from fastapi.responses import JSONResponse
-
-GRIPPERS = [0.0, 0.2, 0.49, 0.5, 0.51, 0.8, 1.0, 0.9]
-state = {"mode": "action", "log": []}
-
-
-def action_for(payload):
-    """A pure function of the request, so that its replies can be checked and repeated."""
-    images = [v for v in payload.values() if isinstance(v, np.ndarray) and v.ndim == 3]
-    level = float(np.mean([im.mean() for im in images])) / 255 if images else 0.5
-    grip = (sum(int(im.sum()) for im in images) % 11) / 10
-    robot = payload.get("state")
-    lean = 0.0 if robot is None else float(np.tanh(robot[0]))
-    return np.array([level - 0.5, len(str(payload.get("instruction", ""))) / 200, lean, -0.1, 0.05, 0.0, grip])
-
-
-def act(payload: Dict[str, Any]):
-    mode = state["mode"]
-    entry = {"keys": list(payload), "payload": payload, "mode": mode}
-    state["log"] = state["log"][-63:] + [entry]
-    if mode == "crash":
-        raise RuntimeError("the fake server crashed")  # FastAPI answers 500
-    if mode == "slow":
-        time.sleep(30)
-    try:
-        if mode == "error":
-            raise KeyError("image")  # deploy.py logs it and returns "error"
-        action = action_for(payload)
-        if mode == "chunk":
-            reply = [np.concatenate([action[:6] * (1 - k / 8), [g]]).astype(np.float32) for k, g in enumerate(GRIPPERS)]
-        elif mode == "list":
-            reply = action.tolist()
-        elif mode == "dict":
-            reply = {"actions": action[None], "server": "fake"}
-        else:
-            reply = action
-        entry["reply"] = reply
-        return JSONResponse(reply)
-    except Exception:
-        return "error"
-
-
-def set_mode(body: Dict[str, Any]):
-    state["mode"] = body["mode"]
-    if body.get("clear"):
-        state["log"] = []
-    return {"mode": state["mode"]}
-
-
-def get_log():
-    return JSONResponse(state["log"])
-
-
-app = FastAPI()
-app.post("/act")(act)
-app.post("/mode")(set_mode)
-app.get("/log")(get_log)
-
-# IPPROTO_TCP, as uvicorn.run(app, host, port) gets it from asyncio: only then does asyncio set TCP_NODELAY on
-# each connection (a proto-0 socket leaves Nagle on, and every kept-alive reply waits 40 ms for a delayed ACK)
-sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM, socket.IPPROTO_TCP)
-sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-sock.bind(("127.0.0.1", int(sys.argv[1])))
-sock.listen(128)
-print("listening", sock.getsockname()[1], flush=True)
-uvicorn.Server(uvicorn.Config(app, log_level="warning", timeout_keep_alive=int(sys.argv[2]))).run(sockets=[sock])
-'''
-
-
-class FakeDeployServer:
-    """SERVER_SCRIPT in a subprocess on 127.0.0.1 (port 0: a free one)."""
-
-    def __init__(self, script_dir, port=0, keep_alive=5):
-        script = script_dir / "fake_deploy_server.py"
-        script.write_text(SERVER_SCRIPT)
-        self.proc = subprocess.Popen(
-            [sys.executable, str(script), str(port), str(keep_alive)],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-            text=True,
-            cwd=script_dir,
-        )
-        self.lines: list[str] = []
-        self.ready = threading.Event()
-        self.reader = threading.Thread(target=self._read, daemon=True)
-        self.reader.start()
-        if not self.ready.wait(60) or self.port is None:
-            self.kill()
-            pytest.fail("the fake deploy server did not start:\n" + "".join(self.lines))
-
-    def _read(self):
-        for line in self.proc.stdout:
-            self.lines.append(line)
-            if line.startswith("listening "):
-                self.ready.set()
-        self.ready.set()
-
-    @property
-    def port(self) -> int | None:
-        return next((int(line.split()[1]) for line in self.lines if line.startswith("listening ")), None)
-
-    def _ask(self, method, path, body=None):
-        conn = http.client.HTTPConnection("127.0.0.1", self.port, timeout=30)
-        try:
-            conn.request(method, path, body=json_numpy.dumps(body), headers={"Content-Type": "application/json"})
-            response = conn.getresponse()
-            assert response.status == 200, response.read()
-            return json_numpy.loads(response.read())
-        finally:
-            conn.close()
-
-    def mode(self, mode: str, clear: bool = True) -> None:
-        self._ask("POST", "/mode", {"mode": mode, "clear": clear})
-
-    def log(self) -> list[dict]:
-        """What the server received (and replied), oldest first, decoded by json-numpy itself."""
-        return self._ask("GET", "/log")
-
-    def stop(self):
-        freeze(self.proc)
-
-    def kill(self):
-        kill(self.proc)
-        self.reader.join(10)
-        self.proc.stdout.close()
 
 
 @pytest.fixture(scope="module")
@@ -409,70 +268,6 @@ def test_an_error_reply_ends_the_episode_as_an_error_and_the_next_episode_works(
     np.testing.assert_array_equal(again.actions, good.actions)  # the same episode, the same replies
 
 
-def test_a_killed_server_ends_the_episode_as_an_error_within_the_timeout(tmp_path, scene):
-    first = FakeDeployServer(tmp_path)
-    port = first.port
-    policy = DeployServerPolicy("openvla", port=port, **FAST)
-
-    class KillsTheServer:
-        interface = policy.interface
-        calls = 0
-
-        def reset(self, task):
-            policy.reset(task)
-
-        def act(self, observation):
-            self.calls += 1
-            if self.calls == 3:
-                first.kill()
-            return policy.act(observation)
-
-    began = time.monotonic()
-    result = run_episode(scene, KillsTheServer(), CTX[0], 0, max_steps=6, call_timeout=30)
-    assert time.monotonic() - began < 15
-    assert result.steps == 2 and not result.success
-    assert result.error.startswith("policy raised RemoteConnectionError: ")
-    assert f"the deploy server at http://127.0.0.1:{port}/act" in result.error
-    assert "1 reconnection attempt(s) failed" in result.error
-
-    began = time.monotonic()
-    again = run_episode(scene, policy, CTX[0], 0, max_steps=3, call_timeout=30)
-    assert again.steps == 0 and "cannot reach the deploy server" in again.error
-    assert time.monotonic() - began < 5
-
-    second = FakeDeployServer(tmp_path, port=port)  # a server listens there again: the same policy reconnects
-    try:
-        back = run_episode(scene, policy, CTX[0], 0, max_steps=3, call_timeout=30)
-        assert back.error is None and back.steps == 3
-    finally:
-        second.kill()
-
-
-def test_a_frozen_server_ends_the_episode_as_an_error_within_the_timeout(tmp_path, scene):
-    frozen = FakeDeployServer(tmp_path)
-    try:
-        policy = DeployServerPolicy("openvla", port=frozen.port, **{**FAST, "reply_timeout": 1.5})
-        frozen.stop()
-        began = time.monotonic()
-        result = run_episode(scene, policy, CTX[0], 0, max_steps=4, call_timeout=30)
-        assert time.monotonic() - began < 4
-        assert result.steps == 0
-        assert result.error == (
-            f"policy raised RemoteTimeout: no reply from the deploy server at http://127.0.0.1:{frozen.port}/act "
-            "within 1.5 s (reply_timeout)"
-        )
-        # the episode loop's own call timeout (a signal) cuts a wait short too; once the server runs
-        # again, the next call gets its own reply, never the late one to the call that was cut short
-        policy.reset(CTX[0])
-        with pytest.raises(PolicyTimeout):
-            call_with_timeout(lambda: policy.act(fake_observation(1)), 0.5)
-        frozen.proc.send_signal(signal.SIGCONT)
-        action = policy.act(fake_observation(2))
-        np.testing.assert_array_equal(action, gripper_processed(reply_to(frozen.log(), policy.last_request["image"])))
-    finally:
-        frozen.kill()
-
-
 def test_a_slow_reply_is_cut_at_the_reply_timeout_and_the_next_call_gets_its_own(fresh):
     policy = DeployServerPolicy("openvla", port=fresh.port, **{**FAST, "reply_timeout": 1.0})
     policy.reset(CTX[0])
@@ -498,15 +293,6 @@ def test_a_kept_alive_connection_the_server_closed_is_reopened_at_once(tmp_path)
         assert time.monotonic() - began < 1
     finally:
         short.kill()
-
-
-def test_nothing_listening_fails_fast_with_the_address():
-    port = free_port()
-    began = time.monotonic()
-    message = rf"cannot connect to the deploy server at http://127.0.0.1:{port}/act \(2 attempt\(s\), 3 s each\)"
-    with pytest.raises(RemoteConnectionError, match=message):
-        DeployServerPolicy("openvla", port=port, **FAST)
-    assert time.monotonic() - began < 2
 
 
 # -- end to end

@@ -4,8 +4,6 @@ import os
 import re
 import shutil
 import signal
-import subprocess
-import sys
 import time
 
 import pytest
@@ -14,14 +12,9 @@ from evabench.errors import UserError
 from evabench.files import lock_folder
 from evabench.harness import records as rec
 from evabench.harness.run import run_benchmark
-from tests.helpers import GOOD, REPO, TINY
-from tests.test_resume import lines, start_run
+from tests.helpers import GOOD, REPO, TINY, add_result, cli, lines, start_run, tree
 
 IN_USE = r"is in use by another evabench process \(PID (\d+)\)"
-
-
-def cli(*args):
-    return subprocess.run([sys.executable, "-m", "evabench.cli", *args], cwd=REPO, capture_output=True, text=True)
 
 
 def test_a_folder_in_use_is_refused_naming_the_holder_and_left_as_it_was(tmp_path):
@@ -89,10 +82,6 @@ def test_a_write_that_fails_leaves_the_old_file_and_no_temporary_one(tmp_path):
     assert failed.value.filename == str(tmp_path / "missing" / "x.json")  # the file it was for, not its temporary
 
 
-def tree(folder):
-    return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
-
-
 @pytest.fixture(scope="module")
 def two_runs(tmp_path_factory):
     """Two finished runs of the tiny spec: the patch searches with their frames, the rotation ones without."""
@@ -100,14 +89,6 @@ def two_runs(tmp_path_factory):
     run_benchmark(TINY, GOOD, base / "patch", only="variation=patch")
     run_benchmark(TINY, GOOD, base / "rotation", only="variation=rotation", frames=False)
     return base / "patch", base / "rotation"
-
-
-def add_result(run, results, *wrapper):
-    return subprocess.run(
-        [*wrapper, sys.executable, "-m", "evabench.cli", "add-result", str(run), "--submission", str(GOOD),
-         "--results", str(results), "--sample", "0", "--partial"],
-        cwd=REPO, capture_output=True, text=True,
-    )  # fmt: skip
 
 
 @pytest.mark.slow

@@ -14,8 +14,7 @@ import pytest
 import yaml
 
 from evabench.harness.run import run_benchmark
-from tests.helpers import GOOD, TINY, comparable
-from tests.test_files import add_result, cli, tree
+from tests.helpers import GOOD, TINY, add_result, cli, comparable, tree
 
 PAGE = 4096
 ROOM = "No space left on device; the episodes recorded so far are intact, continue with --resume once there is room"

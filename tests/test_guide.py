@@ -10,7 +10,7 @@ import pytest
 import yaml
 
 from tests.helpers import REPO
-from tests.test_remote import Server
+from tests.servers import Server
 
 GUIDE = REPO / "docs" / "submit-your-policy.md"
 ROUTES = ("plugin", "openpi", "vlaeval", "http-deploy")

@@ -118,3 +118,19 @@ def test_the_longest_chain_is_finite_and_reported():
     chain = longest_chain(import_graph())
     print(" -> ".join(chain))
     assert 3 <= len(chain) == len(set(chain))
+
+
+def test_no_test_file_imports_another_or_a_conftest():
+    """What tests share lives in modules of its own (tests/helpers.py, tests/servers.py, tests/leaderboard/helpers.py);
+    fixtures reach tests through pytest's conftest, never by importing it."""
+    found = []
+    for path in sorted((REPO / "tests").rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else []
+            if isinstance(node, ast.ImportFrom) and node.module:
+                names = [node.module] + [f"{node.module}.{a.name}" for a in node.names]
+            for name in names:
+                last = name.split(".")[-1]
+                if name.startswith("tests.") and (last.startswith("test_") or last == "conftest"):
+                    found.append(f"{path.relative_to(REPO)}:{node.lineno} imports {name}")
+    assert not found, found

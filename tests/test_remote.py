@@ -13,12 +13,10 @@ import msgpack
 import numpy as np
 import pytest
 
-from evabench.harness.episode import PolicyTimeout, call_with_timeout, run_episode
+from evabench.harness.episode import run_episode
 from evabench.policies.remote import (
-    RemoteConnectionError,
     RemotePolicy,
     RemoteServerError,
-    RemoteTimeout,
     libero_state,
     orient,
     resize_with_pad,
@@ -29,62 +27,13 @@ from evabench.serving.serve import PolicyServer, as_image, proprio_from_state
 from evabench.sim.render import Camera, Drawing
 from evabench.sim.scene import LiberoScene, Observation
 from evabench.submission import load_submission
-from tests.helpers import REPO, free_port, freeze, kill
+from tests.helpers import REPO, free_port
+from tests.servers import TOY, Server, fake_observation
 
-TOY = REPO / "tests" / "plugins" / "toy_camera"
 GOOD = REPO / "tests" / "plugins" / "submissions" / "good"
 CAMERAS = (Camera("agentview", 64, 64), Camera("wrist", 64, 64))
 CTX = [task_context("libero_spatial", 0, seed=5), task_context("libero_spatial", 0, seed=6)]
 FAST = {"image_size": 64, "connect_timeout": 3.0, "reply_timeout": 10.0, "retries": 1, "retry_delay": 0.2}
-
-
-class Server:
-    """`python -m evabench serve SUBMISSION` in a subprocess, on 127.0.0.1 (port 0: a free one)."""
-
-    def __init__(self, submission=TOY, port=0):
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "evabench", "serve", str(submission), "--host", "127.0.0.1", "--port", str(port)],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-            text=True,
-            cwd=REPO,
-        )
-        self.lines: list[str] = []
-        self.ready = threading.Event()
-        threading.Thread(target=self._read, daemon=True).start()
-        if not self.ready.wait(60) or self.port is None:
-            self.kill()
-            pytest.fail("evabench serve did not start:\n" + self.output)
-
-    def _read(self):
-        for line in self.proc.stdout:
-            self.lines.append(line)
-            if " on ws://" in line:
-                self.ready.set()
-        self.ready.set()
-
-    @property
-    def output(self) -> str:
-        return "".join(self.lines)
-
-    @property
-    def port(self) -> int | None:
-        for line in self.lines:
-            if " on ws://127.0.0.1:" in line:
-                return int(line.split(" on ws://127.0.0.1:")[1].split()[0])
-        return None
-
-    def stop(self):
-        freeze(self.proc)
-
-    def kill(self):
-        kill(self.proc)
-
-    def interrupt(self) -> int:
-        self.proc.send_signal(signal.SIGINT)
-        code = self.proc.wait(15)
-        time.sleep(0.1)  # let the reader take the last lines
-        return code
 
 
 @pytest.fixture(scope="module")
@@ -102,23 +51,6 @@ def server():
 
 def toy():
     return load_submission(TOY).load_policy().policy
-
-
-def fake_observation(seed=0, size=64):
-    rng = np.random.default_rng(seed)
-    quat = rng.normal(size=4)
-    quat[0] = abs(quat[0]) + 2  # near LIBERO's gripper-down hand pose
-    return Observation(
-        images={name: rng.integers(0, 256, (size, size, 3), dtype=np.uint8) for name in ("agentview", "wrist")},
-        proprio={
-            "eef_pos": rng.normal(size=3),
-            "eef_quat": quat / np.linalg.norm(quat),
-            "grip_quat": np.array([0.7, 0.7, 0.0, 0.0]) / np.sqrt(0.98),
-            "gripper_qpos": np.array([0.03, -0.03]),
-            "joint_pos": rng.normal(size=7),
-            "joint_vel": rng.normal(size=7),
-        },
-    )
 
 
 # -- the wire format
@@ -446,83 +378,6 @@ def test_a_server_error_is_reported_and_the_server_goes_on(server):
     good = RemotePolicy(port=server.port, **FAST)
     good.reset(CTX[0])
     assert good.act(fake_observation()).shape == (3, 7)
-
-
-def test_a_killed_server_ends_the_episode_as_an_error_and_the_loop_goes_on(scene):
-    first = Server()
-    port = first.port
-    remote = RemotePolicy(port=port, **FAST)
-
-    class KillsTheServer:
-        interface = remote.interface
-        calls = 0
-
-        def reset(self, task):
-            remote.reset(task)
-
-        def act(self, observation):
-            self.calls += 1
-            if self.calls == 2:
-                first.kill()
-            return remote.act(observation)
-
-    began = time.monotonic()
-    result = run_episode(scene, KillsTheServer(), CTX[0], 0, max_steps=8, call_timeout=30)
-    assert time.monotonic() - began < 20
-    assert result.steps == 2 and not result.success
-    assert result.error.startswith("policy raised RemoteConnectionError: ")
-    assert f"the policy server at ws://127.0.0.1:{port}" in result.error
-    assert "1 reconnection attempt(s) failed" in result.error
-
-    # the next episode fails at once, with the same clear message
-    began = time.monotonic()
-    again = run_episode(scene, remote, CTX[1], 1, max_steps=4, call_timeout=30)
-    assert "cannot reach the policy server" in again.error and again.steps == 0
-    assert time.monotonic() - began < 5
-
-    # and once a server listens there again, the same RemotePolicy reconnects
-    second = Server(TOY, port)
-    try:
-        back = run_episode(scene, remote, CTX[1], 1, max_steps=4, call_timeout=30)
-        here = run_episode(scene, toy(), CTX[1], 1, max_steps=4, call_timeout=30)
-        assert back.error is None
-        np.testing.assert_array_equal(back.actions, here.actions)
-    finally:
-        second.kill()
-
-
-def test_a_frozen_server_times_out_instead_of_hanging():
-    frozen = Server()
-    try:
-        remote = RemotePolicy(port=frozen.port, **{**FAST, "reply_timeout": 1.5})
-        remote.reset(CTX[0])
-        frozen.stop()
-        began = time.monotonic()
-        with pytest.raises(RemoteTimeout, match=r"no reply from the policy server at ws://127.0.0.1:\d+ within 1.5 s"):
-            remote.act(fake_observation())
-        assert time.monotonic() - began < 3
-        began = time.monotonic()
-        refused = r"cannot connect to the policy server at .*\(2 attempt\(s\), 1 s each\): TimeoutError"
-        with pytest.raises(RemoteConnectionError, match=refused):
-            RemotePolicy(port=frozen.port, **{**FAST, "connect_timeout": 1.0})
-        assert time.monotonic() - began < 4
-
-        # the episode loop's own call timeout (a signal) cuts a wait short too; once the server runs
-        # again, the next call gets its own reply, never the late one to the call that was cut short
-        with pytest.raises(PolicyTimeout):
-            call_with_timeout(lambda: remote.act(fake_observation(1)), 0.5)
-        frozen.proc.send_signal(signal.SIGCONT)
-        expected = toy()
-        expected.reset(CTX[0])  # the reconnection carries the episode's reset
-        np.testing.assert_array_equal(remote.act(fake_observation(2)), expected.act(fake_observation(2)))
-    finally:
-        frozen.kill()
-
-
-def test_nothing_listening_fails_fast_with_the_address():
-    port = free_port()
-    with pytest.raises(RemoteConnectionError, match=f"cannot connect to the policy server at ws://127.0.0.1:{port}"):
-        RemotePolicy(port=port, **FAST)
 
 
 # -- the command

@@ -8,26 +8,13 @@ import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import pytest
 
 from evabench.errors import UserError
 from evabench.harness import records as rec
 from evabench.harness.run import run_benchmark
-from tests.helpers import GOOD, REPO, TINY, comparable
-
-
-def start_run(out, *extra):
-    return subprocess.Popen(
-        [sys.executable, "-m", "evabench.cli", "run", str(TINY), "--submission", str(GOOD), "--out", str(out),
-         "--quiet", *extra],
-        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
-
-
-def lines(path):
-    return path.read_text().count("\n") if path.exists() else 0
+from tests.helpers import GOOD, REPO, TINY, alive, children_of, comparable, lines, start_run
 
 
 @pytest.fixture(scope="module")
@@ -133,25 +120,6 @@ def test_a_full_disk_is_a_clear_error_and_the_run_folder_stays_usable(reference,
     (out / "episodes.jsonl").unlink()
     run_benchmark(TINY, GOOD, out, only="variation=patch", resume=True)
     assert comparable(out / "episodes.jsonl") == comparable(reference / "episodes.jsonl")
-
-
-def children_of(pid):
-    out = []
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            fields = stat.read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        if int(fields[1]) == pid:
-            out.append(int(stat.parent.name))
-    return out
-
-
-def alive(pid):
-    try:
-        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
-    except OSError:
-        return False
 
 
 @pytest.mark.slow

@@ -10,18 +10,9 @@ import time
 import pytest
 
 from evabench.harness import records as rec
-from evabench.harness.run import run_benchmark
-from tests.helpers import GOOD, REPO, TINY, comparable
-from tests.test_resume import alive, children_of, lines
+from tests.helpers import GOOD, REPO, TINY, alive, children_of, comparable, lines
 
 ONLY = ["--only", "variation=patch", "--no-frames"]
-
-
-@pytest.fixture(scope="module")
-def uninterrupted(tmp_path_factory):
-    out = tmp_path_factory.mktemp("uninterrupted")
-    run_benchmark(TINY, GOOD, out, only="variation=patch", frames=False)
-    return out
 
 
 def command(out, *extra):

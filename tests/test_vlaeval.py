@@ -1,7 +1,7 @@
 """The vla-eval client against real vla-eval model servers on loopback, and its observation against vla-eval's own.
 
 Servers run as processes: vla-eval's own zero-action server (`behavior1k_baseline`),
-and SERVER below, a `PredictModelServer` subclass wrapping evabench's toy
+and SERVER (tests/servers.py), a `PredictModelServer` subclass wrapping evabench's toy
 policies. The observation tests build vla-eval's LIBERO observation with its
 `LIBEROBenchmark` (its `make_obs` at evabench's state, then its whole episode
 start on a stock LIBERO env) and compare it with what `VlaEvalPolicy` sends.
@@ -9,15 +9,10 @@ start on a stock LIBERO env) and compare it with what `VlaEvalPolicy` sends.
 
 from __future__ import annotations
 
-import json
-import os
 import py_compile
-import signal
 import subprocess
 import sys
-import threading
 import time
-import urllib.request
 from pathlib import Path
 
 import numpy as np
@@ -25,184 +20,23 @@ import pytest
 import yaml
 
 from evabench.harness import records as rec
-from evabench.harness.episode import PolicyTimeout, call_with_timeout, run_episode, run_episodes_batched
+from evabench.harness.episode import run_episode, run_episodes_batched
 from evabench.harness.run import run_benchmark
-from evabench.policies.remote import RemoteConnectionError, RemoteTimeout
 from evabench.policies.vlaeval import VlaEvalPolicy, binarize, pack, unpack
 from evabench.policy import task_context
 from evabench.sim.render import Camera, Drawing
 from evabench.sim.scene import LiberoScene
-from tests.helpers import REPO, free_port, freeze, kill
+from tests.helpers import REPO
 from tests.plugins.stateful import StatefulPolicy
 from tests.plugins.toy_policies import ToyCameraPolicy
-from tests.test_remote import fake_observation
+from tests.servers import FAIL_OBSERVATION_SEED, FAIL_START_SEED, VlaEvalServer, fake_observation
 
 CAMERAS = (Camera("agentview", 64, 64), Camera("wrist", 64, 64))
 FAST = {"image_size": 64, "connect_timeout": 3.0, "reply_timeout": 10.0, "retries": 1, "retry_delay": 0.2}
 TOY_PARAMS = {"send_wrist_image": True, "send_state": True, "quat_no_antipodal": True}
-FAIL_OBSERVATION_SEED, FAIL_START_SEED = 13, 14
 BATCHING = REPO / "tests" / "specs" / "batching.yaml"
 EXAMPLE = REPO / "examples" / "vlaeval" / "submission.yaml"
 RECIPE = REPO / "recipes" / "univla" / "server.py"
-
-SERVER = r'''
-"""A vla-eval model server wrapping one of evabench's toy policies (one instance per connection)."""
-import json, sys, threading
-import numpy as np
-from vla_eval.api import serve_background
-from vla_eval.model_servers.predict import PredictModelServer
-from vla_eval.specs import GRIPPER_CLOSE_POS, IMAGE_RGB, LANGUAGE, POSITION_DELTA, ROTATION_AA
-from evabench.policies.remote import axis_angle_to_quat, grip_quat, orient
-from evabench.policy import TaskContext
-from evabench.sim.scene import Observation
-
-config = json.loads(sys.argv[1])
-lock = threading.Lock()
-log = open(config["log"], "a", buffering=1)
-
-
-def note(**entry):
-    with lock:
-        log.write(json.dumps(entry) + "\n")
-
-
-class Counter:
-    """Chunks of 4 rows that say which call (0.01 per call) and row (0.001 per row) they are."""
-
-    def reset(self, task):
-        self.calls = 0
-
-    def act(self, observation):
-        self.calls += 1
-        return np.array([[0.01 * self.calls, 0.001 * r, 0, 0, 0, 0, -1] for r in range(4)], dtype=np.float32)
-
-
-def make_policy():
-    if config["policy"] == "toy":
-        from tests.plugins.toy_policies import ToyCameraPolicy
-        return ToyCameraPolicy()
-    if config["policy"] == "stateful":
-        from tests.plugins.stateful import StatefulPolicy
-        return StatefulPolicy()
-    return Counter()
-
-
-def evabench_observation(obs):
-    """vla-eval's LIBERO observation back in evabench's terms: upright images, proprio from the 8-D state."""
-    images = {name: orient(image, "openpi") for name, image in obs["images"].items()}
-    proprio = {}
-    if "states" in obs:
-        state = np.asarray(obs["states"], dtype=np.float64)
-        hand = axis_angle_to_quat(state[3:6])
-        proprio = {"eef_pos": state[:3], "eef_quat": hand, "grip_quat": grip_quat(hand), "gripper_qpos": state[6:8]}
-    return Observation(images=images, proprio=proprio)
-
-
-class Served(PredictModelServer):
-    def __init__(self):
-        super().__init__(chunk_size=config.get("chunk_size"), max_batch_size=config.get("max_batch_size", 1),
-                         max_wait_time=config.get("max_wait_time", 0.01))
-        self.policies, self.seeds, self.episodes = {}, {}, {}
-
-    def get_observation_params(self):
-        return config.get("params", {})
-
-    def get_action_spec(self):
-        return {"position": POSITION_DELTA, "rotation": ROTATION_AA, "gripper": GRIPPER_CLOSE_POS}
-
-    def get_observation_spec(self):
-        return {"agentview": IMAGE_RGB, "language": LANGUAGE}
-
-    async def on_episode_start(self, cfg, ctx):
-        await super().on_episode_start(cfg, ctx)
-        task = cfg["task"]
-        note(event="start", session=ctx.session_id, task=task)
-        if task["seed"] == config["fail_start_seed"]:
-            raise RuntimeError("refused to start")
-        self.seeds[ctx.session_id], self.episodes[ctx.session_id] = task["seed"], task["episode"]
-        policy = self.policies.setdefault(ctx.session_id, make_policy())
-        policy.reset(TaskContext(suite=task["suite"], task_id=task["task_id"], instruction=task["name"], goal=(),
-                                 seed=task["seed"], episode=task["episode"]))
-
-    async def on_episode_end(self, result, ctx):
-        await super().on_episode_end(result, ctx)
-        note(event="end", session=ctx.session_id, result=result)
-
-    def predict(self, obs, ctx):
-        note(event="observation", session=ctx.session_id, episode=self.episodes[ctx.session_id], step=ctx.step,
-             instruction=obs["task_description"],
-             keys=sorted(obs), images={k: [str(v.dtype), *v.shape] for k, v in obs["images"].items()})
-        if self.seeds[ctx.session_id] == config["fail_observation_seed"] and ctx.step == 1:
-            raise ValueError("asked to fail")
-        return {"actions": self.policies[ctx.session_id].act(evabench_observation(obs))}
-
-    def predict_batch(self, obs_batch, ctx_batch):
-        note(event="batch", size=len(obs_batch))
-        return [self.predict(o, c) for o, c in zip(obs_batch, ctx_batch)]
-
-
-handle = serve_background(Served(), host="127.0.0.1", port=config.get("port", 0))
-print("listening", handle.port, flush=True)
-threading.Event().wait()
-'''
-
-
-class Server:
-    """A vla-eval model server process on 127.0.0.1: SERVER wrapping a toy policy, or vla-eval's zero-action one."""
-
-    def __init__(self, tmp_path: Path, policy: str | None = "stateful", port: int | None = None, **config):
-        self.log_path = tmp_path / f"server-{time.monotonic_ns()}.jsonl"
-        env = {**{k: v for k, v in os.environ.items() if "proxy" not in k.lower()}, "PYTHONPATH": str(REPO)}
-        if policy is None:  # vla-eval's own zero-action server, 7-D
-            self.port = port or free_port()
-            command = [sys.executable, "-m", "vla_eval.model_servers.behavior1k_baseline",
-                       "--address", f"127.0.0.1:{self.port}", "--args.action_dim", "7"]  # fmt: skip
-        else:
-            script = tmp_path / "server.py"
-            script.write_text(SERVER)
-            failing = {"fail_observation_seed": FAIL_OBSERVATION_SEED, "fail_start_seed": FAIL_START_SEED}
-            config = {"policy": policy, "log": str(self.log_path), "port": port or 0, **failing, **config}
-            command = [sys.executable, str(script), json.dumps(config)]
-            self.port = None
-        self.proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
-        self.lines: list[str] = []
-        self.listening = threading.Event()
-        threading.Thread(target=self._read, daemon=True).start()
-        if not self._wait_ready(60):
-            self.kill()
-            pytest.fail("the vla-eval server did not start:\n" + "".join(self.lines))
-
-    def _read(self):
-        for line in self.proc.stdout:
-            self.lines.append(line)
-            if line.startswith("listening "):
-                self.port = int(line.split()[1])
-                self.listening.set()
-        self.listening.set()
-
-    def _wait_ready(self, seconds: float) -> bool:
-        deadline = time.monotonic() + seconds
-        if self.port is None:
-            return self.listening.wait(seconds) and self.port is not None
-        while time.monotonic() < deadline and self.proc.poll() is None:
-            try:  # vla-eval's readiness probe
-                with urllib.request.urlopen(f"http://127.0.0.1:{self.port}/health", timeout=1) as reply:
-                    return reply.status == 200
-            except OSError:
-                time.sleep(0.1)
-        return False
-
-    def events(self, kind: str | None = None) -> list[dict]:
-        if not self.log_path.exists():
-            return []
-        entries = [json.loads(line) for line in self.log_path.read_text().splitlines()]
-        return [e for e in entries if kind is None or e["event"] == kind]
-
-    def stop(self):
-        freeze(self.proc)
-
-    def kill(self):
-        kill(self.proc)
 
 
 @pytest.fixture(scope="module")
@@ -218,7 +52,7 @@ def scene():
 
 @pytest.fixture(scope="module")
 def stateful_server(tmp_module):
-    server = Server(tmp_module, "stateful", params={"send_state": True})
+    server = VlaEvalServer(tmp_module, "stateful", params={"send_state": True})
     yield server
     server.kill()
 
@@ -316,7 +150,7 @@ def test_binarize_is_vla_evals_libero_gripper():
 
 
 def test_vla_evals_zero_action_server_drives_an_episode(tmp_module, scene):
-    server = Server(tmp_module, None)
+    server = VlaEvalServer(tmp_module, None)
     try:
         policy = VlaEvalPolicy(port=server.port, **FAST)
         assert policy.server_info["model_server"] == "Behavior1KBaselineModelServer"
@@ -354,7 +188,7 @@ def test_episodes_over_the_wire_equal_in_process_ones(tmp_module, scene, statefu
 
     # the toy policy reads both images (mirroring changes its actions), the instruction, reset and eef_quat,
     # which arrives through vla-eval's float32 axis-angle: equal to within that rounding
-    toy = Server(tmp_module, "toy", params=TOY_PARAMS)
+    toy = VlaEvalServer(tmp_module, "toy", params=TOY_PARAMS)
     try:
         remote = VlaEvalPolicy(port=toy.port, execute_steps=2, binarize_gripper=False, **FAST)
         assert remote.interface.cameras == CAMERAS and not remote.antipodal
@@ -378,8 +212,8 @@ def test_episodes_over_the_wire_equal_in_process_ones(tmp_module, scene, statefu
 def test_chunks_are_returned_whole_and_a_chunking_server_buffers_its_own(tmp_module, scene):
     rows = lambda call, n: [[0.01 * call, 0.001 * r, 0, 0, 0, 0, -1] for r in range(n)]  # noqa: E731
     ctx = contexts(3)[0]
-    whole = Server(tmp_module, "counter")
-    chunking = Server(tmp_module, "counter", chunk_size=4)
+    whole = VlaEvalServer(tmp_module, "counter")
+    chunking = VlaEvalServer(tmp_module, "counter", chunk_size=4)
     try:
         policy = VlaEvalPolicy(port=whole.port, **FAST)
         result = run_episode(scene, policy, ctx, 0, max_steps=6)
@@ -432,82 +266,12 @@ def test_a_server_error_ends_the_episode_as_errored_and_the_next_one_runs(scene,
     assert failed and all(any(e["session"] == s and e["result"] == {} for e in ends) for s in failed)
 
 
-def test_a_killed_server_ends_the_episode_as_an_error_within_the_timeout(tmp_module, scene):
-    server = Server(tmp_module, "stateful", params={"send_state": True})
-    remote = VlaEvalPolicy(port=server.port, **FAST)
-
-    class KillsTheServer:
-        interface = remote.interface
-        calls = 0
-
-        def reset(self, task):
-            remote.reset(task)
-
-        def act(self, observation):
-            self.calls += 1
-            if self.calls == 2:
-                server.kill()
-            return remote.act(observation)
-
-    began = time.monotonic()
-    result = run_episode(scene, KillsTheServer(), contexts(1)[0], 0, max_steps=8, call_timeout=30)
-    assert time.monotonic() - began < 10
-    assert result.error.startswith("policy raised RemoteConnectionError: ")
-    assert f"the vla-eval server at ws://127.0.0.1:{server.port} during an episode" in result.error
-    assert result.steps == 3  # a chunk of 3 from the first call, then the server was gone
-
-    began = time.monotonic()
-    again = run_episode(scene, remote, contexts(2)[0], 1, max_steps=4, call_timeout=30)
-    assert again.steps == 0 and "cannot start an episode on the vla-eval server" in again.error
-    assert time.monotonic() - began < 5
-
-
-def test_a_frozen_server_times_out_instead_of_hanging(tmp_module):
-    server = Server(tmp_module, "stateful", params={"send_state": True})
-    try:
-        remote = VlaEvalPolicy(port=server.port, **{**FAST, "reply_timeout": 1.5})
-        remote.reset(contexts(1)[0])
-        server.stop()
-        began = time.monotonic()
-        with pytest.raises(
-            RemoteTimeout, match=r"no reply from the vla-eval server at ws://127.0.0.1:\d+ within 1.5 s"
-        ):
-            remote.act(fake_observation(size=64))
-        assert time.monotonic() - began < 3
-        with pytest.raises(RemoteConnectionError, match="no episode is open on connection 0"):
-            remote.act(fake_observation(size=64))  # the episode is over: its connection was dropped
-        began = time.monotonic()
-        with pytest.raises(RemoteConnectionError, match=r"cannot connect to the vla-eval server .*2 attempt\(s\)"):
-            VlaEvalPolicy(port=server.port, **{**FAST, "connect_timeout": 1.0})
-        assert time.monotonic() - began < 4
-        # the episode loop's call timeout cuts a wait short too, and the next episode gets its own replies
-        server.proc.send_signal(signal.SIGCONT)
-        remote.reset(contexts(2)[0])
-        server.stop()
-        with pytest.raises(PolicyTimeout):
-            call_with_timeout(lambda: remote.act(fake_observation(size=64)), 0.5)
-        server.proc.send_signal(signal.SIGCONT)
-        local = StatefulPolicy()
-        for policy in (local, remote):
-            policy.reset(contexts(3)[0])
-        obs = fake_observation(4, size=64)
-        np.testing.assert_array_equal(remote.act(obs), local.act(obs))
-    finally:
-        server.kill()
-
-
-def test_nothing_listening_fails_fast_with_the_address():
-    port = free_port()
-    with pytest.raises(RemoteConnectionError, match=f"cannot connect to the vla-eval server at ws://127.0.0.1:{port}"):
-        VlaEvalPolicy(port=port, **FAST)
-
-
 def test_a_server_asking_for_what_evabench_cannot_do_is_refused(tmp_module):
     for params, says in [
         ({"num_steps_wait": 5}, r"num_steps_wait=5, but the spec holds the robot for wait_steps=10"),
         ({"absolute_action": True}, "evabench executes delta OSC_POSE actions"),
     ]:
-        server = Server(tmp_module, "stateful", params=params)
+        server = VlaEvalServer(tmp_module, "stateful", params=params)
         try:
             with pytest.raises(ValueError, match=says):
                 VlaEvalPolicy(port=server.port, **FAST)
@@ -575,7 +339,7 @@ def assert_instructions_sent(server, records):
 
 @pytest.mark.slow
 def test_a_batching_server_serves_a_cma_es_population_and_the_run_is_the_in_process_one(tmp_module, tmp_path):
-    server = Server(tmp_module, "stateful", params={"send_state": True}, max_batch_size=4, max_wait_time=0.05)
+    server = VlaEvalServer(tmp_module, "stateful", params={"send_state": True}, max_batch_size=4, max_wait_time=0.05)
     try:
         sub = vlaeval_submission(tmp_path / "served", server.port)
         good = REPO / "tests" / "plugins" / "submissions" / "good" / "submission.yaml"
@@ -607,7 +371,7 @@ def test_a_batching_server_serves_a_cma_es_population_and_the_run_is_the_in_proc
 
 @pytest.mark.slow
 def test_each_record_names_the_instruction_the_server_received(tmp_module, tmp_path):
-    server = Server(tmp_module, "stateful", params={"send_state": True})
+    server = VlaEvalServer(tmp_module, "stateful", params={"send_state": True})
     spec = tmp_path / "two-tasks.yaml"
     spec.write_text(
         yaml.safe_dump(
@@ -645,7 +409,7 @@ def test_the_example_submission_passes_check_policy_against_a_real_server(tmp_mo
     raw = yaml.safe_load(EXAMPLE.read_text())
     assert raw["name"] == EXAMPLE.parent.name and raw["license"]
     assert raw["policy"]["entry"] == "evabench.policies.vlaeval:VlaEvalPolicy"
-    server = Server(tmp_module, None)  # vla-eval's own server: asks for agentview alone, as the example declares
+    server = VlaEvalServer(tmp_module, None)  # vla-eval's own server: asks for agentview alone, as the example declares
     try:
         folder = tmp_path / raw["name"]
         folder.mkdir()
@@ -765,7 +529,7 @@ STOCK_SIZE = 256
 
 @pytest.fixture(scope="module")
 def asking_server(tmp_module):
-    server = Server(tmp_module, "stateful", params={"send_wrist_image": True, "send_state": True})
+    server = VlaEvalServer(tmp_module, "stateful", params={"send_wrist_image": True, "send_state": True})
     yield server
     server.kill()
 

@@ -15,9 +15,7 @@ import pytest
 
 from evabench.harness import records as rec
 from evabench.harness.run import run_benchmark
-from tests.helpers import GOOD, REPO, TINY, comparable, free_port
-from tests.test_resume import alive
-from tests.test_signals import uninterrupted  # noqa: F401 (a fixture: the undisturbed run of variation=patch)
+from tests.helpers import GOOD, REPO, TINY, alive, comparable, free_port
 
 
 def toy_submission(tmp_path, name, entry, kwargs="{}"):
@@ -66,7 +64,7 @@ def warnings_in(err):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("episodes", [3, 20], ids=["mid-run", "after-the-last"])
-def test_a_worker_process_killed_between_episodes_is_replaced(uninterrupted, tmp_path, monkeypatch, capfd, episodes):  # noqa: F811
+def test_a_worker_process_killed_between_episodes_is_replaced(uninterrupted, tmp_path, monkeypatch, capfd, episodes):
     from evabench.harness.executors.local import ProcessExecutor
 
     killed = kill_idle_worker_after(monkeypatch, ProcessExecutor, episodes, lambda executor, lane: lane.process.pid)
@@ -81,7 +79,7 @@ def test_a_worker_process_killed_between_episodes_is_replaced(uninterrupted, tmp
 
 
 @pytest.mark.slow
-def test_a_ray_worker_killed_between_episodes_is_replaced(uninterrupted, tmp_path, monkeypatch, capfd):  # noqa: F811
+def test_a_ray_worker_killed_between_episodes_is_replaced(uninterrupted, tmp_path, monkeypatch, capfd):
     from evabench.harness.executors.ray import RayExecutor
 
     def pid_of(executor, slot):

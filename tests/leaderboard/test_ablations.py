@@ -11,7 +11,7 @@ import pytest
 
 from evabench.harness import records as rec
 from tests.helpers import REPO
-from tests.leaderboard.conftest import GOOD, SPECS
+from tests.leaderboard.helpers import GOOD, SPECS
 
 ARMS = SPECS / "arms.yaml"
 PAPER = REPO / "leaderboard" / "reported" / "ablations" / "eva-vla-ablations.json"

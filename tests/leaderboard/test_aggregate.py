@@ -10,7 +10,7 @@ import pytest
 
 from evabench.harness import records as rec
 from evabench.leaderboard import aggregate as agg
-from tests.leaderboard.conftest import TINY, board, board_id
+from tests.leaderboard.helpers import TINY, board, board_id
 
 
 @pytest.fixture(scope="module")

@@ -17,7 +17,7 @@ import pytest
 import yaml
 
 from evabench.errors import SpecError
-from tests.leaderboard.conftest import GOOD, SPECS
+from tests.leaderboard.helpers import GOOD, SPECS
 
 FOLDER = SPECS / "before-after"
 SPEC = FOLDER / "before-after.yaml"
@@ -286,7 +286,7 @@ def test_a_partial_result_is_not_compared(runs, tmp_path):
 
 @pytest.mark.slow
 def test_the_section_renders_in_a_browser(built):
-    from tests.leaderboard.test_site import ARGS, CHROMIUM
+    from tests.leaderboard.helpers import ARGS, CHROMIUM
 
     if not CHROMIUM.is_file():
         pytest.fail("the browser tests need /usr/bin/chromium: run scripts/setup_browser.sh (as root)")

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 import json
 import re
 import shutil
@@ -11,30 +10,23 @@ from html import escape
 import pytest
 import yaml
 
-from evabench.cli.results import register_leaderboard
 from evabench.errors import UserError
 from evabench.leaderboard import build_site
 from evabench.leaderboard.build import MARKER
-from tests.leaderboard.conftest import GOOD, HOSTILE_NAME, MINI, REPORTED, SPECS, TINY, board, board_id
-
-INCLUDED = ["mini-smoke/good", "tiny/good", "tiny/hostile"]
-
-
-def cli(argv: list[str]) -> int:
-    parser = argparse.ArgumentParser(prog="evabench")
-    register_leaderboard(parser.add_subparsers())
-    args = parser.parse_args(argv)
-    return args.handler(args)
-
-
-def names(report) -> tuple[list[str], dict[str, list[str]]]:
-    """The included results and the rejected ones (with their problems), each as `<spec>/<submission>`."""
-    return [r.key for r in report.included], {r.name: r.problems for r in report.rejected}
-
-
-def shown(html: str) -> list[str]:
-    """The display names of the blocks of a page or section, in order."""
-    return re.findall(r'<tbody class="block [a-z]+" data-source="[a-z]+" data-name="([^"]*)"', html)
+from tests.leaderboard.helpers import (
+    GOOD,
+    HOSTILE_NAME,
+    INCLUDED,
+    MINI,
+    REPORTED,
+    SPECS,
+    TINY,
+    board,
+    board_id,
+    cli,
+    names,
+    shown,
+)
 
 
 def test_the_assembled_results_are_all_included(site):

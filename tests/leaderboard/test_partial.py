@@ -21,8 +21,7 @@ from evabench.harness.summary import records_digest
 from evabench.leaderboard import build, build_site
 from evabench.leaderboard import results as results_module
 from evabench.leaderboard.results import add_result
-from tests.leaderboard.conftest import GOOD, SPECS, TINY, board, board_id
-from tests.leaderboard.test_build import INCLUDED, cli, names, shown
+from tests.leaderboard.helpers import GOOD, INCLUDED, SPECS, TINY, board, board_id, cli, names, shown
 
 PART_NAME = "A part of the toy policy"
 COVERS = "--only variation=patch: libero_spatial task 0; clean and patch (of the spec's rotation, patch); 20 episodes"

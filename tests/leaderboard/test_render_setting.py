@@ -9,7 +9,7 @@ from markupsafe import escape
 from evabench.leaderboard import pages
 from evabench.leaderboard.build import spec_heading
 from evabench.spec import load_spec
-from tests.leaderboard.conftest import MINI, TINY, board, board_id
+from tests.leaderboard.helpers import MINI, TINY, board, board_id
 
 BADGE = "non-stock render: not comparable with stock-render results"
 POLICY_PAGES = ("policies/tiny/good.html", "policies/tiny/hostile.html", "policies/mini-smoke/good.html")

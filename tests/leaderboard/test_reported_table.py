@@ -9,7 +9,7 @@ import re
 import pytest
 
 from tests.helpers import REPO
-from tests.leaderboard.conftest import REPORTED
+from tests.leaderboard.helpers import REPORTED
 
 SCRIPT = REPO / "scripts" / "reported_from_csv.py"
 CSV = REPO.parent / "shared" / "paper" / "eva-vla-table1.csv"

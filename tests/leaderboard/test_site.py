@@ -8,13 +8,10 @@ from urllib.parse import unquote, urlparse
 
 import pytest
 
-from tests.leaderboard.conftest import HOSTILE_NAME, MINI, TINY, board_id
+from tests.leaderboard.helpers import ARGS, CHROMIUM, HOSTILE_NAME, MINI, TINY, board_id
 
 pytestmark = pytest.mark.slow
 
-CHROMIUM = Path("/usr/bin/chromium")
-ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-        "--disable-component-update", "--disable-sync", "--no-first-run"]  # fmt: skip
 PAGES = (
     "index.html",
     "about.html",
