@@ -199,6 +199,45 @@ def test_an_unreachable_ray_address_gives_up_in_one_line_within_its_timeout(tmp_
     )
 
 
+@pytest.mark.parametrize("listener", ["silent", "http1"])
+def test_an_address_where_something_else_listens_gives_up_in_one_line_within_its_timeout(tmp_path, listener):
+    """A port that accepts connections but is no Ray cluster: one that never says a word, and a web server that
+    answers HTTP/1. Ray itself would retry either for minutes."""
+    import socket
+    import threading
+
+    server = socket.create_server(("127.0.0.1", 0))
+    port = server.getsockname()[1]
+    held = []
+
+    def serve():
+        while True:
+            try:
+                conn, _ = server.accept()
+            except OSError:
+                return
+            held.append(conn)
+            if listener == "http1":
+                conn.recv(1024)
+                conn.sendall(b"HTTP/1.1 400 Bad Request\r\nContent-Length: 0\r\n\r\n")
+
+    threading.Thread(target=serve, daemon=True).start()
+    try:
+        began = time.monotonic()
+        done = cli_run(GOOD, tmp_path / "run", "--executor", "ray", "--workers", "2",
+                       "--ray-address", f"127.0.0.1:{port}", "--ray-timeout", "2")  # fmt: skip
+        assert time.monotonic() - began < 30  # the command's own start-up included
+    finally:
+        server.close()
+        for conn in held:
+            conn.close()
+    assert done.returncode == 2 and not (tmp_path / "run").exists()
+    assert done.stderr == (
+        f"error: cannot reach the Ray cluster at 127.0.0.1:{port} within 2 s (something listens there, but it does "
+        "not answer as a Ray cluster (a gRPC server) does): is it running there? (wait longer with --ray-timeout)\n"
+    )
+
+
 @pytest.fixture
 def token_cluster(tmp_path):
     """A real Ray head with token authentication, its own HOME holding its token; stopped with its process

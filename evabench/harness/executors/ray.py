@@ -63,19 +63,28 @@ CONNECT_TIMEOUT = 30.0
 
 
 def wait_for(address: str, timeout: float) -> None:
-    """Return once something listens at a 'host:port' address (ray://host:port too); a UserError after `timeout`
-    seconds. Ray itself retries an address that does not answer for minutes, warning every few seconds."""
+    """Return once a Ray cluster answers at a 'host:port' address (ray://host:port too); a UserError after
+    `timeout` seconds. Ray itself retries an address that does not answer for minutes, warning every few
+    seconds, and an address where something else listens just as long.
+
+    "Answers" is more than a listening port: Ray's GCS and its client server are gRPC servers, which reply to
+    HTTP/2's connection preface with a SETTINGS frame at once; anything else listening there does not. (With
+    RAY_USE_TLS the preface would be refused by the TLS layer, so only the port is checked.)"""
     import socket
     import time
 
     host, sep, port = address.removeprefix("ray://").rpartition(":")
     if not sep or not port.isdigit():  # 'auto' and the like: Ray finds the cluster
         return
+    tls = os.environ.get("RAY_USE_TLS", "0").lower() in ("1", "true")
     deadline = time.monotonic() + timeout
     while True:
+        wait = max(0.1, min(2.0, deadline - time.monotonic()))
         try:
-            with socket.create_connection((host.strip("[]"), int(port)), timeout=max(0.1, min(2.0, timeout))):
-                return
+            with socket.create_connection((host.strip("[]"), int(port)), timeout=wait) as conn:
+                if tls or speaks_grpc(conn, wait):
+                    return
+                reason = "something listens there, but it does not answer as a Ray cluster (a gRPC server) does"
         except OSError as exc:
             reason = exc.strerror or str(exc) or type(exc).__name__
         if time.monotonic() >= deadline:
@@ -84,6 +93,33 @@ def wait_for(address: str, timeout: float) -> None:
                 "(wait longer with --ray-timeout)"
             )
         time.sleep(0.5)
+
+
+HTTP2_PREFACE = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + bytes([0, 0, 0, 4, 0, 0, 0, 0, 0])
+"""HTTP/2's client connection preface, then an empty SETTINGS frame (RFC 9113, sections 3.4 and 6.5)."""
+
+
+def speaks_grpc(conn, timeout: float) -> bool:
+    """Whether the peer of a connected socket replies to HTTP/2's preface with a SETTINGS frame (type 4) within
+    `timeout` seconds, as every gRPC server does before anything else."""
+    import time
+
+    conn.sendall(HTTP2_PREFACE)
+    header = b""
+    deadline = time.monotonic() + timeout
+    while len(header) < 9:
+        left = deadline - time.monotonic()
+        if left <= 0:
+            return False
+        conn.settimeout(left)
+        try:
+            chunk = conn.recv(9 - len(header))
+        except (TimeoutError, OSError):
+            return False
+        if not chunk:
+            return False
+        header += chunk
+    return header[3] == 4
 
 
 def join(ray, address: str, timeout: float) -> None:
