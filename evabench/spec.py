@@ -151,7 +151,9 @@ VariationSettings = RotationSettings | IlluminationSettings | PatchSettings
 @dataclass(frozen=True)
 class OptimizerSettings:
     optimizer: str = "cma"
-    """'cma' (pycma) or 'cmaes' (needed for learning-rate adaptation)."""
+    """'cma' (pycma) or 'cmaes' (needed for learning-rate adaptation): CMA-ES; in an ablation arm also 'random'
+    (uniform samples), 'tpe' and 'gp' (Optuna's tree-structured Parzen estimator and Gaussian-process samplers),
+    which keep no search distribution to sample a Best phase from."""
     population: int = 10
     generations: int = 50
     sigma0: float = 0.1
@@ -163,6 +165,11 @@ class OptimizerSettings:
     adapt_sigma: bool = True
     """False holds the step size at sigma0 while the covariance's shape still adapts (cma only: pycma's
     AdaptSigma), the paper's fixed-step-size ablation."""
+
+    @property
+    def has_distribution(self) -> bool:
+        """The search keeps a distribution (CMA-ES's Gaussian) that a Best phase samples from."""
+        return self.optimizer in ("cma", "cmaes")
 
 
 @dataclass(frozen=True)
@@ -442,8 +449,10 @@ class _Builder:
     def protocol(self, body: dict[str, Any], suites: tuple[SuiteSettings, ...]) -> Protocol:
         where = ["protocol"]
         optimized = self.optimizer(body["optimized"], [*where, "optimized"])
-        if optimized.optimizer == "random":
-            self.problem([*where, "optimized", "optimizer"], "random search belongs in an ablation arm")
+        if not optimized.has_distribution:
+            self.problem([*where, "optimized", "optimizer"],
+                         f"{optimized.optimizer} keeps no search distribution for the Best phase: it belongs in an "
+                         "ablation arm")  # fmt: skip
         early_stopping = EarlyStopping(**body.get("early_stopping", {}))
         objective = ObjectiveSettings(**body.get("objective", {}))
         if objective.failure_weight != "auto" and suites:

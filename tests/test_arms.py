@@ -80,6 +80,7 @@ def test_a_changed_arm_changes_the_spec_hash(tmp_path):
          "protocol.ablations.arms.x.sigma", "unknown key"),
         (lambda p: p["ablations"].update(top_k=3), "protocol.ablations.top_k", "at most the evaluation's 2"),
         (lambda p: p["optimized"].update(optimizer="random"), "protocol.optimized.optimizer", "ablation arm"),
+        (lambda p: p["optimized"].update(optimizer="tpe"), "protocol.optimized.optimizer", "no search distribution"),
     ],
 )  # fmt: skip
 def test_a_bad_arm_names_the_file_and_field(tmp_path, edit, field, message):
@@ -97,6 +98,20 @@ def test_an_arm_that_switches_to_cmaes_may_adapt_its_learning_rate(tmp_path):
     )
     lra = load_spec(path).protocol.ablation_arms[-1]
     assert (lra.optimized.optimizer, lra.optimized.lr_adapt, lra.optimized.adapt_sigma) == ("cmaes", True, True)
+
+
+@pytest.mark.parametrize("sampler", ["tpe", "gp"])
+def test_an_arm_may_search_with_an_optuna_sampler_and_plans_no_best_phase(tmp_path, sampler):
+    from evabench.harness.cost import search_episodes
+
+    path = write_variant(
+        tmp_path, lambda raw: raw["protocol"]["ablations"]["arms"].update({"bo": {"optimizer": sampler}})
+    )
+    spec = load_spec(path)
+    bo = spec.protocol.ablation_arms[-1]
+    assert (bo.name, bo.optimized.optimizer, bo.optimized.has_distribution) == ("bo", sampler, False)
+    rows = {row for row, _, _ in search_episodes(spec.protocol)}
+    assert "optimized@bo" in rows and "top@bo" in rows and "best@bo" not in rows and "best" in rows
 
 
 # --- the optimizers --------------------------------------------------------

@@ -106,3 +106,44 @@ def test_search_finds_a_small_failure_region(name):
     assert best > 9
     assert opt.distribution().mean.shape == (3,)
     assert np.linalg.norm(opt.distribution().mean - target) < 0.15
+
+
+@pytest.mark.parametrize("name", ["tpe", "gp"])
+def test_optuna_samplers_give_the_same_candidates_for_the_same_seed_and_learn_from_what_they_are_told(name):
+    """Optuna's samplers as ablation arms: seeded by us (nothing drawn from np.random changes them), inside the
+    box, a first generation at random and the rest pulled towards what scored well; no Best distribution."""
+    settings = OptimizerSettings(optimizer=name, population=5, generations=8)
+    target = np.array([0.6, -0.5, 0.4])
+
+    def run(seed, noise_seed):
+        np.random.seed(noise_seed)
+        opt = make_optimizer(settings, 3, seed=seed)
+        out = []
+        for _ in range(8):
+            np.random.random(7)  # someone else draws from the global generator
+            x = opt.ask()
+            out.append(x)
+            opt.tell(x, -np.linalg.norm(x - target, axis=1))
+        assert opt.distribution() is None
+        return np.array(out)
+
+    a, b = run(7, 1), run(7, 2)
+    assert np.array_equal(a, b)
+    assert not np.array_equal(a, run(8, 1))
+    assert a.shape == (8, 5, 3) and (np.abs(a) <= 1).all()
+    assert len({tuple(x) for x in a[-1]}) == 5  # one generation's candidates differ, though asked before any is told
+    # after the random first generation, they come far closer than uniform samples do at the same budget
+    nearest = np.linalg.norm(a - target, axis=2).min(axis=1)
+    uniform = make_optimizer(OptimizerSettings(optimizer="random", population=5, generations=8), 3, seed=7)
+    nearest_uniform = min(np.linalg.norm(uniform.ask() - target, axis=1).min() for _ in range(7))
+    assert nearest[1:].min() < 0.25 * nearest[0] and nearest[1:].min() < 0.5 * nearest_uniform
+
+
+def test_the_equal_budget_table_names_the_searches_it_holds():
+    from evabench.leaderboard.ablations import TABLES, budget_wording
+
+    committed = next((t, n) for tid, t, n in TABLES if tid == "budget")
+    assert budget_wording(["random"]) == committed  # the committed ablation result's page keeps its bytes
+    title, note = budget_wording(["random", "tpe"])
+    assert title == "CMA-ES against random search and Optuna's TPE sampler at an equal budget"
+    assert "random search and Optuna's TPE sampler against CMA-ES" in note

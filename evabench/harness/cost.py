@@ -58,7 +58,7 @@ def search_episodes(protocol: Protocol) -> list[tuple[str, int, int]]:
             reached = [g for g in p.ablation_generations if g <= most]
             surely = [g for g in p.ablation_generations if g <= least]
             rows.append(("ablation-generation", n * len(reached), n * len(surely)))
-        if settings.optimizer != "random":  # random search has no distribution to sample Best from
+        if settings.has_distribution:  # random search and Optuna's samplers have none to sample Best from
             rows.append((label("best", arm), n, n))
         if arm is None and p.ablation_scale_ratios:
             rows.append(("ablation-scale", n * len(p.ablation_scale_ratios), n * len(p.ablation_scale_ratios)))

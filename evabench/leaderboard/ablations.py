@@ -35,6 +35,10 @@ TABLES = (
 )  # fmt: skip
 
 
+#: Optuna's samplers an arm may search with, by the spec's name for them.
+SAMPLERS = {"tpe": "TPE", "gp": "Gaussian-process"}
+
+
 @dataclass
 class Row:
     name: str
@@ -137,7 +141,7 @@ def _ablation_problems(document: Any) -> list[str]:
 def table_of(arm: Arm, spec: Spec) -> str:
     """Which table an arm belongs in, by what it changes against the spec's own search."""
     own = spec.protocol.optimized
-    if arm.optimized.optimizer == "random":
+    if not arm.optimized.has_distribution:
         return "budget"
     if not arm.optimized.adapt_sigma or arm.optimized.lr_adapt != own.lr_adapt:
         return "step_size"
@@ -150,6 +154,8 @@ def settings_text(optimized, early_stopping) -> str:
     """A search's settings in a few words: optimizer, step size, budget, early stopping."""
     if optimized.optimizer == "random":
         step = "uniform samples"
+    elif optimized.optimizer in SAMPLERS:
+        step = f"Optuna's {SAMPLERS[optimized.optimizer]} sampler"
     elif not optimized.adapt_sigma:
         step = f"sigma fixed at {optimized.sigma0:g}"
     elif optimized.lr_adapt:
@@ -177,6 +183,8 @@ def ablation_tables(summary: dict[str, Any], spec: Spec, paper: list[dict[str, A
                 members = [name for name in searches if name in arms and table_of(arms[name], spec) == tid]
                 if not members:
                     continue
+                if tid == "budget":
+                    title, note = budget_wording([arms[name].optimized.optimizer for name in members])
                 table = Table(tid, title, note, suite, variation)
                 if reported is not None:
                     table.paper_source, table.paper_setting = reported["source"], reported["setting"]
@@ -191,6 +199,17 @@ def ablation_tables(summary: dict[str, Any], spec: Spec, paper: list[dict[str, A
                     table.paper_source = None
                 out.append(table)
     return out
+
+
+def budget_wording(optimizers: list[str]) -> tuple[str, str]:
+    """The equal-budget table's title and note, naming the searches it holds beside CMA-ES."""
+    title, note = next((t, n) for tid, t, n in TABLES if tid == "budget")
+    named = ["random search" if o == "random" else f"Optuna's {SAMPLERS[o]} sampler" for o in dict.fromkeys(optimizers)]
+    if named == ["random search"]:
+        return title, note
+    others = named[0] if len(named) == 1 else ", ".join(named[:-1]) + " and " + named[-1]
+    return (f"CMA-ES against {others} at an equal budget",
+            note.replace("uniform samples against CMA-ES", f"{others} against CMA-ES"))  # fmt: skip
 
 
 def _paper_row(reported: dict[str, Any] | None, table: str, configuration: str | None) -> dict[str, Any] | None:

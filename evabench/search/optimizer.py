@@ -1,4 +1,5 @@
-"""CMA-ES in the normalized box [-1, 1]^d, through pycma ('cma') or cmaes ('cmaes'); random search ('random').
+"""CMA-ES in the normalized box [-1, 1]^d, through pycma ('cma') or cmaes ('cmaes'); random search ('random');
+Optuna's TPE ('tpe') and Gaussian-process ('gp') samplers.
 
 Both draw only from generators seeded by us: pycma through its `randn` option
 (with `seed: nan`, so it neither seeds nor reads `np.random`), cmaes from its
@@ -131,8 +132,57 @@ class RandomSearch:
         return None
 
 
-SEARCHES = {"cma": PycmaSearch, "cmaes": CmaesSearch, "random": RandomSearch}
+class OptunaSearch:
+    """One of Optuna's samplers over the box, asked a population per generation and told its fitness (maximized).
+
+    'tpe': the tree-structured Parzen estimator, multivariate (it models the coordinates jointly) and with the
+    constant liar, so that the candidates of one generation, asked before any is told, differ. 'gp':
+    Gaussian-process Bayesian optimization (it needs torch and scipy). Both draw their first generation at
+    random (`n_startup_trials` = the population) and model the rest on what they were told. Seeded by us, they
+    give the same candidates for the same seed and fitness. No search distribution, so no Best phase."""
+
+    def __init__(self, settings: OptimizerSettings, dim: int, seed: int):
+        import warnings
+
+        import optuna
+
+        optuna.logging.set_verbosity(optuna.logging.WARNING)
+        self.popsize, self.dim = settings.population, dim
+        with warnings.catch_warnings():  # multivariate TPE and the constant liar are marked experimental
+            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+            if settings.optimizer == "tpe":
+                sampler = optuna.samplers.TPESampler(
+                    seed=seed % 2**32, n_startup_trials=self.popsize, multivariate=True, constant_liar=True
+                )
+            else:
+                sampler = optuna.samplers.GPSampler(seed=seed % 2**32, n_startup_trials=self.popsize)
+        self.study = optuna.create_study(direction="maximize", sampler=sampler)
+        self.space = {f"z{i}": optuna.distributions.FloatDistribution(-1.0, 1.0) for i in range(dim)}
+        self.asked: list = []
+
+    def ask(self) -> np.ndarray:
+        import warnings
+
+        import optuna
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+            self.asked = [self.study.ask(self.space) for _ in range(self.popsize)]
+        return np.array([[trial.params[f"z{i}"] for i in range(self.dim)] for trial in self.asked])
+
+    def tell(self, x: np.ndarray, fitness: np.ndarray) -> None:
+        for trial, value in zip(self.asked, fitness, strict=True):
+            self.study.tell(trial, float(value))
+        self.asked = []
+
+    def distribution(self) -> None:
+        return None
 
 
-def make_optimizer(settings: OptimizerSettings, dim: int, seed: int) -> PycmaSearch | CmaesSearch | RandomSearch:
+SEARCHES = {"cma": PycmaSearch, "cmaes": CmaesSearch, "random": RandomSearch, "tpe": OptunaSearch, "gp": OptunaSearch}
+
+
+def make_optimizer(
+    settings: OptimizerSettings, dim: int, seed: int
+) -> PycmaSearch | CmaesSearch | RandomSearch | OptunaSearch:
     return SEARCHES[settings.optimizer](settings, dim, seed)
