@@ -44,6 +44,7 @@ def test_smoke_spec_is_small(smoke_spec):
 
 def test_lite_specs_keep_to_init_states_the_demonstrations_never_used():
     from evabench.harness.run import Campaign, Selection
+    from evabench.sim.suites import DEFAULT_MAX_STEPS
 
     demo_inits = set(range(10, 40))  # scripts/train_visuomotor.sh: DEMO_INITS=10-39
     lite = load_spec(SPECS / "eva-libero-lite.yaml")
@@ -59,6 +60,13 @@ def test_lite_specs_keep_to_init_states_the_demonstrations_never_used():
     # a spec without variations runs the clean phase alone
     assert clean.variations == {}
     assert Campaign(clean, Selection()).upper_bound() == 10 * 20
+    # the four-suite spec: every task of the four suites, each from init states no demonstration used
+    four = load_spec(SPECS / "eva-libero-lite-4suites.yaml")
+    assert [s.name for s in four.suites] == ["libero_spatial", "libero_object", "libero_goal", "libero_10"]
+    for suite in four.suites:
+        assert suite.tasks == tuple(range(10)) and suite.init_states == tuple(range(10))
+        assert suite.max_steps == DEFAULT_MAX_STEPS[suite.name]
+    assert four.render.profile == "fast" and four.protocol == load_spec(SPECS / "eva-libero-lite-fast.yaml").protocol
 
 
 def test_defaults_are_filled_in(spec_writer):
