@@ -113,6 +113,20 @@ def test_no_path_climbs_out_of_the_repository(page: Path):
     assert climbing == [], f"{page.name}: a '../' path; name what lies outside the repository in words"
 
 
+def defines(source: Path, name: str) -> bool:
+    """The module defines `name` (a class, function or assignment), or imports it from another evabench module
+    that does (a package's re-export)."""
+    text = source.read_text()
+    if re.search(rf"^(?:class|def) {name}\b|^{name}\b\s*[:=]", text, re.M):
+        return True
+    for module, names in re.findall(r"^from (evabench[\w.]*) import \(?([^)]*?)\)?$", text, re.M | re.S):
+        if name in re.findall(r"\w+", names):
+            base = REPO / Path(*module.split("."))
+            found = next((p for p in (base.with_suffix(".py"), base / "__init__.py") if p.is_file()), None)
+            return found is not None and found != source and defines(found, name)
+    return False
+
+
 @pytest.mark.parametrize("page", PAGES, ids=lambda p: p.relative_to(REPO).as_posix())
 def test_every_evabench_module_a_page_names_exists(page: Path):
     problems = []
@@ -123,7 +137,7 @@ def test_every_evabench_module_a_page_names_exists(page: Path):
             source = next((p for p in (base.with_suffix(".py"), base / "__init__.py") if p.is_file()), None)
             if source is None:
                 problems.append(f"evabench{dotted}: no such module")
-            elif name and not re.search(rf"^(?:class|def) {name}\b|^{name}\b\s*[:=]", source.read_text(), re.M):
+            elif name and not defines(source, name):
                 problems.append(f"evabench{dotted}:{name}: {source.relative_to(REPO)} defines no {name}")
     assert problems == []
 
