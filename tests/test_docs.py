@@ -96,8 +96,10 @@ def test_every_link_stays_in_the_repository_and_exists(page: Path):
             continue
         path, _, fragment = target.partition("#")
         resolved = (page.parent / path).resolve()
-        if PARENT.search(target) or path.startswith("/") or ":" in path:
-            problems.append(f"{target}: leaves the page's folder or the repository")
+        if path.startswith("/") or ":" in path:
+            problems.append(f"{target}: not a path inside the repository")
+        elif PARENT.search(target) and not resolved.is_relative_to(REPO / "docs"):
+            problems.append(f"{target}: climbs out of docs/ (name what lies elsewhere by its repository path)")
         elif not resolved.is_relative_to(REPO):
             problems.append(f"{target}: outside the repository")
         elif not resolved.exists():
@@ -109,7 +111,9 @@ def test_every_link_stays_in_the_repository_and_exists(page: Path):
 
 @pytest.mark.parametrize("page", PAGES, ids=lambda p: p.relative_to(REPO).as_posix())
 def test_no_path_climbs_out_of_the_repository(page: Path):
-    climbing = [line for line in page.read_text().splitlines() if PARENT.search(line)]
+    """Outside a link (which may climb from docs/results/ to docs/: the link test checks it stays there)."""
+    text = re.sub(r"\]\([^)\s]+\)", "]()", page.read_text())
+    climbing = [line for line in text.splitlines() if PARENT.search(line)]
     assert climbing == [], f"{page.name}: a '../' path; name what lies outside the repository in words"
 
 
