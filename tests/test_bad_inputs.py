@@ -191,6 +191,7 @@ def most_lines(kind: str) -> int:
     return SpecError.MAX_LINES + 1 if kind == "long_list" else 1
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", KINDS)
 def test_mutated_specs_each_get_one_line_from_validate(kind, tmp_path):
     bad = cases(kind, SPEC_FILES, tmp_path, folders=False)
@@ -213,6 +214,7 @@ print(json.dumps(results))
 """
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", KINDS)
 def test_mutated_submissions_each_get_one_line_from_check_policy(kind, tmp_path):
     """The real `evabench check-policy` (its main, in one capped process for all the cases)."""

@@ -32,6 +32,7 @@ def submission_for(tmp_path):
     return make
 
 
+@pytest.mark.slow
 def test_a_stateful_policy_gives_the_same_episodes_batched_and_one_at_a_time(tmp_path, submission_for):
     sub = submission_for("tests.plugins.stateful:StatefulPolicy")
     run_benchmark(SPEC, sub, tmp_path / "local", frames=False)

@@ -61,6 +61,7 @@ def test_stochastic_policy_declared_deterministic_fails(submission_for):
     assert statuses(report)["determinism"] == FAIL
 
 
+@pytest.mark.slow
 def test_batch_support_is_checked(submission_for):
     assert statuses(check_policy(submission_for("tests.plugins.faulty:BatchPolicy"), steps=2))["batch"] == "ok"
     assert statuses(check_policy(submission_for("tests.plugins.faulty:WrongBatchPolicy"), steps=2))["batch"] == FAIL

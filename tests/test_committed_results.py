@@ -63,6 +63,7 @@ def test_a_committed_result_reproduces(folder: Path, trusted_specs):
     assert report.ok, [(row["key"], row["same"]) for row in report.rows if not row["agree"]]
 
 
+@pytest.mark.slow
 def test_no_policy_is_evaluated_on_an_init_state_it_was_trained_on(trusted_specs):
     """The hold-out, over what is committed. A trained submission's train.json names the init states it saw per
     suite; none may be evaluated by a committed result of it, nor of its baseline (the before/after compares the

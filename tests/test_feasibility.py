@@ -172,6 +172,7 @@ def test_an_oracle_that_errors_labels_errored_not_infeasible(unlabelled, tmp_pat
     assert (entry["errored"], entry["infeasible"], entry["feasible"]) == (2, 0, 0)
 
 
+@pytest.mark.slow
 def test_retry_errored_runs_again_only_the_oracles_errored_re_runs(unlabelled, feasible, tmp_path, capsys):
     from evabench.cli import main
 

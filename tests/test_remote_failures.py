@@ -139,6 +139,7 @@ def scenes():
         s.close()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("stack", STACKS, ids=lambda s: s.id)
 def test_a_killed_server_ends_the_episode_as_an_error_and_the_client_reconnects_to_a_new_one(stack, tmp_path, scenes):
     scene = scenes(stack.size)

@@ -126,6 +126,7 @@ def test_simplified_meshes_reach_only_the_gl_context(spatial):
     assert 0 < change < 3, change  # simplified, and still the same picture
 
 
+@pytest.mark.slow
 def test_the_fast_profile_leaves_physics_exactly_as_the_stock_one():
     """Raw simulator state, step by step, in two scenes drawn differently (each observed every step)."""
     actions = np.random.default_rng(5).uniform(-0.8, 0.8, size=(30, 7))

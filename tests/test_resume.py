@@ -50,6 +50,7 @@ def test_kill_9_then_resume_gives_the_uninterrupted_run(reference, tmp_path):
     assert a["suites"] == b["suites"] and a["searches"] == b["searches"]
 
 
+@pytest.mark.slow
 def test_a_torn_last_line_is_dropped_and_rerun(reference, tmp_path):
     out = tmp_path / "torn"
     out.mkdir()
@@ -109,6 +110,7 @@ def test_an_unwritable_folder_is_a_clear_error(tmp_path):
         run_benchmark(TINY, GOOD, out)
 
 
+@pytest.mark.slow
 def test_a_full_disk_is_a_clear_error_and_the_run_folder_stays_usable(reference, tmp_path):
     """episodes.jsonl on /dev/full: every write fails with ENOSPC, as on a full disk."""
     out = tmp_path / "full"
@@ -139,6 +141,7 @@ def test_workers_do_not_outlive_a_killed_run(tmp_path):
     assert not any(alive(c) for c in children)
 
 
+@pytest.mark.slow
 def test_every_session_of_a_run_is_recorded_and_a_resume_on_another_cpu_model_is_named(
     reference, tmp_path, monkeypatch, capsys
 ):
@@ -189,6 +192,7 @@ def test_every_session_of_a_run_is_recorded_and_a_resume_on_another_cpu_model_is
             f"from {second['started']} after 5 episodes, on {here}") in text  # fmt: skip
 
 
+@pytest.mark.slow
 def test_a_run_folder_from_before_sessions_were_recorded_says_so_when_resumed(reference, tmp_path):
     from evabench.audit.verify import verify_run
 
@@ -202,6 +206,7 @@ def test_a_run_folder_from_before_sessions_were_recorded_says_so_when_resumed(re
     assert any("whose machine nobody recorded" in w for w in verify_run(out, 2).warnings)
 
 
+@pytest.mark.slow
 def test_a_torn_line_dropped_is_said_under_quiet_and_recorded_in_the_session(reference, tmp_path):
     out = tmp_path / "torn-quiet"
     out.mkdir()

@@ -86,6 +86,7 @@ def inline():
         executor.close()
 
 
+@pytest.mark.slow
 def test_one_worker_builds_each_scene_once_a_phase(inline):
     # Three tasks, two scenes kept. The clean phase builds all three; the variation phase runs the
     # two tasks held to their end before building the third again. Handed out in the order they

@@ -20,6 +20,7 @@ def tiny_run(tmp_path_factory):
     return out, summary
 
 
+@pytest.mark.slow
 def test_every_phase_runs_with_its_budget(tiny_run):
     out, summary = tiny_run
     records = list(rec.read_records(out / "episodes.jsonl"))
@@ -92,12 +93,14 @@ def test_failure_rates_follow_from_the_episodes(tiny_run):
     assert entry["ci95"] == list(rec.wilson(entry["failures"], entry["episodes"]))
 
 
+@pytest.mark.slow
 def test_same_spec_and_seed_give_the_same_episodes(tiny_run, tmp_path):
     out, _ = tiny_run
     run_benchmark(TINY, GOOD, tmp_path / "again")
     assert comparable(out / "episodes.jsonl") == comparable(tmp_path / "again" / "episodes.jsonl")
 
 
+@pytest.mark.slow
 def test_only_runs_part_of_a_spec(tmp_path):
     summary = run_benchmark(TINY, GOOD, tmp_path / "part", only="variation=patch")
     kinds = {r["variation"] for r in rec.read_records(tmp_path / "part" / "episodes.jsonl")}
@@ -154,6 +157,7 @@ def test_a_dying_worker_is_replaced_and_nothing_is_recorded_twice(tmp_path, capf
     assert "Traceback" not in err
 
 
+@pytest.mark.slow
 def test_cli_run_prints_the_table(tmp_path):
     out = subprocess.run(
         [sys.executable, "-m", "evabench.cli", "run", str(TINY), "--submission", str(GOOD),
@@ -195,6 +199,7 @@ def test_the_worst_episode_of_each_search_is_filmed_beside_its_clean_pair(tiny_r
             assert strip.height == 128 and strip.width == 128 * 7  # 6 steps: frames at 0..6
 
 
+@pytest.mark.slow
 def test_filming_reports_each_episode_it_films(tiny_run, tmp_path):
     from evabench.harness.executors import InlineExecutor
     from evabench.harness.frames import film_worst
@@ -263,6 +268,7 @@ def test_a_worker_evicting_scenes_gives_the_episodes_of_a_fresh_one():
     assert np.array_equal(first.actions, again.actions)
 
 
+@pytest.mark.slow
 def test_batched_executor_gives_the_unbatched_episodes_and_frames(tmp_path):
     batch_sub = REPO / "tests" / "plugins" / "submissions" / "batch"
     inline = run_benchmark(TINY, batch_sub, tmp_path / "inline", only="variation=patch")

@@ -21,6 +21,7 @@ def finished(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_sampled_episodes_reproduce(finished):
     report = verify_run(finished, 6)
     assert report.ok, report.problems
@@ -99,6 +100,7 @@ def test_an_unknown_schema_version_is_refused(copy):
         verify_run(copy, 0)
 
 
+@pytest.mark.slow
 def test_cli_exit_codes(finished, copy):
     ok = subprocess.run([sys.executable, "-m", "evabench.cli", "verify", str(finished), "--sample", "2"],
                         capture_output=True, text=True, cwd=REPO)  # fmt: skip
@@ -112,6 +114,7 @@ def test_cli_exit_codes(finished, copy):
     assert bad.returncode == 1 and "TAMPERED" in bad.stdout and "NOT verified" in bad.stdout
 
 
+@pytest.mark.slow
 def test_add_result_accepts_only_a_verified_run(finished, copy, tmp_path):
     def add(run):
         return subprocess.run(
@@ -133,6 +136,7 @@ def test_add_result_accepts_only_a_verified_run(finished, copy, tmp_path):
     assert not (tmp_path / "results" / "tiny" / "good").exists()
 
 
+@pytest.mark.slow
 def test_add_result_takes_the_spec_from_spec_when_the_recorded_path_is_gone(copy, tmp_path):
     """A run made elsewhere names a spec path this machine lacks; --spec gives the file, and the spec's hash decides."""
     spec = tmp_path / "moved" / "tiny.yaml"
@@ -161,6 +165,7 @@ def test_add_result_takes_the_spec_from_spec_when_the_recorded_path_is_gone(copy
     assert other.returncode != 0 and not (tmp_path / "results" / "tiny" / "good").exists()
 
 
+@pytest.mark.slow
 def test_the_run_records_the_gl_renderer_and_verify_names_a_different_one(finished, copy):
     query = (
         "import mujoco\n"
@@ -191,6 +196,7 @@ def recorded_on(run, cpu):
     (run / "summary.json").write_text(json.dumps(summary))
 
 
+@pytest.mark.slow
 def test_a_run_recorded_on_another_cpu_model_is_named_and_compared_by_outcome(finished, copy, tmp_path, capsys):
     from evabench.audit.verify import print_report
     from evabench.harness.summary import cpu_model
@@ -261,6 +267,7 @@ def submission_of(tmp_path, entry, kwargs, call_timeout=None):
     return folder
 
 
+@pytest.mark.slow
 def test_an_episode_that_timed_out_once_is_reported_not_held_against_the_result(tmp_path):
     marker = tmp_path / "slow-once"
     sub = submission_of(tmp_path, "tests.plugins.faulty:OnceSlowPolicy", f"{{marker: '{marker}'}}", call_timeout=1)

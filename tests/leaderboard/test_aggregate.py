@@ -36,6 +36,7 @@ def counted(records, condition, phase, suite=None, task=None) -> tuple[int, int]
     return sum(1 for r in chosen if not r["success"]), len(chosen)
 
 
+@pytest.mark.slow
 def test_table_cells_equal_counts_from_the_episodes(records):
     cells = agg.table_cells(agg.episodes_frame(records))
     expected = {}

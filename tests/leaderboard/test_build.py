@@ -417,6 +417,7 @@ def test_bad_command_line_input_is_a_clear_error(tmp_path):
         build_site(tmp_path, tmp_path / "site", [tmp_path / "nowhere"])
 
 
+@pytest.mark.slow
 def test_the_committed_leaderboard_builds_with_every_result_accepted(tmp_path):
     """leaderboard/ as committed: each result passes every check against benchmark_specs/ (none left out)."""
     from tests.helpers import REPO

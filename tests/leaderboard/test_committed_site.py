@@ -5,6 +5,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import pytest
+
 from evabench.leaderboard import build_site
 from tests.helpers import REPO
 
@@ -31,6 +33,7 @@ def differences(committed: Path, built: Path) -> list[str]:
     return out
 
 
+@pytest.mark.slow
 def test_the_committed_site_is_what_a_rebuild_gives(tmp_path):
     assert SITE.is_dir(), f"site/ is missing: {REBUILD}"
     built = tmp_path / "site"

@@ -141,6 +141,7 @@ def test_policy_acts_from_pixels_and_the_instruction(trained):
         scene.close()
 
 
+@pytest.mark.slow
 def test_check_policy_passes_on_the_trained_submission(trained, capsys):
     from evabench.cli import main as cli
 
@@ -165,6 +166,7 @@ def test_training_on_from_weights_keeps_their_normalization(demo_folder, trained
         training.train([demo_folder], tmp_path / "other", dataclasses.replace(CONFIG, channels=16), init=weights)
 
 
+@pytest.mark.slow
 def test_the_committed_policy_solves_an_unseen_clean_episode():
     """submissions/visuomotor: its weights match their sha256, and it finishes a task from an unseen init state."""
     from evabench.harness.episode import run_episode
