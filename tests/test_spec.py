@@ -67,6 +67,11 @@ def test_lite_specs_keep_to_init_states_the_demonstrations_never_used():
         assert suite.tasks == tuple(range(10)) and suite.init_states == tuple(range(10))
         assert suite.max_steps == DEFAULT_MAX_STEPS[suite.name]
     assert four.render.profile == "fast" and four.protocol == load_spec(SPECS / "eva-libero-lite-fast.yaml").protocol
+    # its clean spec draws the same clean episodes, so it can be run first
+    four_clean = load_spec(SPECS / "eva-libero-lite-4suites-clean.yaml")
+    assert (four_clean.seed, four_clean.suites, four_clean.render) == (four.seed, four.suites, four.render)
+    assert four_clean.protocol.wait_steps == four.protocol.wait_steps and four_clean.variations == {}
+    assert Campaign(four_clean, Selection()).upper_bound() == 40 * 10
 
 
 def test_defaults_are_filled_in(spec_writer):
