@@ -28,30 +28,35 @@ FAIL_OBSERVATION_SEED, FAIL_START_SEED = 13, 14
 """The vla-eval SERVER's toy policy fails on an observation, or an episode start, with these seeds."""
 
 
-class Server:
-    """`python -m evabench serve SUBMISSION` in a subprocess, on 127.0.0.1 (port 0: a free one)."""
+class ServerProcess:
+    """A server command run as a process whose output is read line by line as it comes; ready once a line says
+    where it listens (`address_in` gives its port), else the test fails with what it printed."""
 
-    def __init__(self, submission=TOY, port=0):
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "evabench", "serve", str(submission), "--host", "127.0.0.1", "--port", str(port)],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-            text=True,
-            cwd=REPO,
-        )
+    what = "the server"
+
+    def __init__(self, command: list[str], wait: float = 60, **popen):
+        self.proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, **popen)
         self.lines: list[str] = []
-        self.ready = threading.Event()
-        threading.Thread(target=self._read, daemon=True).start()
-        if not self.ready.wait(60) or self.port is None:
+        self.listening = threading.Event()
+        self.reader = threading.Thread(target=self._read, daemon=True)
+        self.reader.start()
+        if not self.ready(wait):
             self.kill()
-            pytest.fail("evabench serve did not start:\n" + self.output)
+            pytest.fail(f"{self.what} did not start:\n" + self.output)
+
+    def address_in(self, line: str) -> int | None:
+        """The port a line of output says the server listens on (None: not such a line)."""
+        return int(line.split()[1]) if line.startswith("listening ") else None
 
     def _read(self):
         for line in self.proc.stdout:
             self.lines.append(line)
-            if " on ws://" in line:
-                self.ready.set()
-        self.ready.set()
+            if self.address_in(line) is not None:
+                self.listening.set()
+        self.listening.set()
+
+    def ready(self, seconds: float) -> bool:
+        return self.listening.wait(seconds) and self.port is not None
 
     @property
     def output(self) -> str:
@@ -59,16 +64,30 @@ class Server:
 
     @property
     def port(self) -> int | None:
-        for line in self.lines:
-            if " on ws://127.0.0.1:" in line:
-                return int(line.split(" on ws://127.0.0.1:")[1].split()[0])
-        return None
+        return next((port for port in map(self.address_in, list(self.lines)) if port is not None), None)
 
     def stop(self):
         freeze(self.proc)
 
     def kill(self):
         kill(self.proc)
+        self.reader.join(10)
+        self.proc.stdout.close()
+
+
+class Server(ServerProcess):
+    """`python -m evabench serve SUBMISSION` in a subprocess, on 127.0.0.1 (port 0: a free one)."""
+
+    what = "evabench serve"
+
+    def __init__(self, submission=TOY, port=0):
+        address = ["--host", "127.0.0.1", "--port", str(port)]
+        command = [sys.executable, "-m", "evabench", "serve", str(submission), *address]
+        super().__init__(command, cwd=REPO)
+
+    def address_in(self, line: str) -> int | None:
+        marker = " on ws://127.0.0.1:"
+        return int(line.split(marker)[1].split()[0]) if marker in line else None
 
     def interrupt(self) -> int:
         self.proc.send_signal(signal.SIGINT)
@@ -196,46 +215,39 @@ threading.Event().wait()
 '''
 
 
-class VlaEvalServer:
-    """A vla-eval model server process on 127.0.0.1: SERVER wrapping a toy policy, or vla-eval's zero-action one."""
+class VlaEvalServer(ServerProcess):
+    """A vla-eval model server process on 127.0.0.1: SERVER wrapping a toy policy, or vla-eval's zero-action one
+    (which prints no address: it is ready once vla-eval's health probe answers on the port it was given)."""
+
+    what = "the vla-eval server"
 
     def __init__(self, tmp_path: Path, policy: str | None = "stateful", port: int | None = None, **config):
         self.log_path = tmp_path / f"server-{time.monotonic_ns()}.jsonl"
         env = {**{k: v for k, v in os.environ.items() if "proxy" not in k.lower()}, "PYTHONPATH": str(REPO)}
+        self.given = None
         if policy is None:  # vla-eval's own zero-action server, 7-D
-            self.port = port or free_port()
+            self.given = port or free_port()
             command = [sys.executable, "-m", "vla_eval.model_servers.behavior1k_baseline",
-                       "--address", f"127.0.0.1:{self.port}", "--args.action_dim", "7"]  # fmt: skip
+                       "--address", f"127.0.0.1:{self.given}", "--args.action_dim", "7"]  # fmt: skip
         else:
             script = tmp_path / "server.py"
             script.write_text(SERVER)
             failing = {"fail_observation_seed": FAIL_OBSERVATION_SEED, "fail_start_seed": FAIL_START_SEED}
             config = {"policy": policy, "log": str(self.log_path), "port": port or 0, **failing, **config}
             command = [sys.executable, str(script), json.dumps(config)]
-            self.port = None
-        self.proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
-        self.lines: list[str] = []
-        self.listening = threading.Event()
-        threading.Thread(target=self._read, daemon=True).start()
-        if not self._wait_ready(60):
-            self.kill()
-            pytest.fail("the vla-eval server did not start:\n" + "".join(self.lines))
+        super().__init__(command, env=env)
 
-    def _read(self):
-        for line in self.proc.stdout:
-            self.lines.append(line)
-            if line.startswith("listening "):
-                self.port = int(line.split()[1])
-                self.listening.set()
-        self.listening.set()
+    @property
+    def port(self) -> int | None:
+        return self.given if self.given is not None else super().port
 
-    def _wait_ready(self, seconds: float) -> bool:
+    def ready(self, seconds: float) -> bool:
+        if self.given is None:
+            return super().ready(seconds)
         deadline = time.monotonic() + seconds
-        if self.port is None:
-            return self.listening.wait(seconds) and self.port is not None
         while time.monotonic() < deadline and self.proc.poll() is None:
             try:  # vla-eval's readiness probe
-                with urllib.request.urlopen(f"http://127.0.0.1:{self.port}/health", timeout=1) as reply:
+                with urllib.request.urlopen(f"http://127.0.0.1:{self.given}/health", timeout=1) as reply:
                     return reply.status == 200
             except OSError:
                 time.sleep(0.1)
@@ -246,12 +258,6 @@ class VlaEvalServer:
             return []
         entries = [json.loads(line) for line in self.log_path.read_text().splitlines()]
         return [e for e in entries if kind is None or e["event"] == kind]
-
-    def stop(self):
-        freeze(self.proc)
-
-    def kill(self):
-        kill(self.proc)
 
 
 SERVER_SCRIPT = r'''
@@ -336,37 +342,15 @@ uvicorn.Server(uvicorn.Config(app, log_level="warning", timeout_keep_alive=int(s
 '''
 
 
-class FakeDeployServer:
+class FakeDeployServer(ServerProcess):
     """SERVER_SCRIPT in a subprocess on 127.0.0.1 (port 0: a free one)."""
+
+    what = "the fake deploy server"
 
     def __init__(self, script_dir, port=0, keep_alive=5):
         script = script_dir / "fake_deploy_server.py"
         script.write_text(SERVER_SCRIPT)
-        self.proc = subprocess.Popen(
-            [sys.executable, str(script), str(port), str(keep_alive)],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-            text=True,
-            cwd=script_dir,
-        )
-        self.lines: list[str] = []
-        self.ready = threading.Event()
-        self.reader = threading.Thread(target=self._read, daemon=True)
-        self.reader.start()
-        if not self.ready.wait(60) or self.port is None:
-            self.kill()
-            pytest.fail("the fake deploy server did not start:\n" + "".join(self.lines))
-
-    def _read(self):
-        for line in self.proc.stdout:
-            self.lines.append(line)
-            if line.startswith("listening "):
-                self.ready.set()
-        self.ready.set()
-
-    @property
-    def port(self) -> int | None:
-        return next((int(line.split()[1]) for line in self.lines if line.startswith("listening ")), None)
+        super().__init__([sys.executable, str(script), str(port), str(keep_alive)], cwd=script_dir)
 
     def _ask(self, method, path, body=None):
         conn = http.client.HTTPConnection("127.0.0.1", self.port, timeout=30)
@@ -384,11 +368,3 @@ class FakeDeployServer:
     def log(self) -> list[dict]:
         """What the server received (and replied), oldest first, decoded by json-numpy itself."""
         return self._ask("GET", "/log")
-
-    def stop(self):
-        freeze(self.proc)
-
-    def kill(self):
-        kill(self.proc)
-        self.reader.join(10)
-        self.proc.stdout.close()
