@@ -301,3 +301,29 @@ def test_arms_draw_from_the_specs_seeds_so_one_that_only_runs_longer_repeats_its
         if r.get("arm") is None and r["phase"] == "optimized"
     }
     assert fixed == own  # the same init state for each candidate, whatever the step size
+
+
+@pytest.mark.slow
+def test_an_optuna_arm_runs_its_search_in_a_real_run_and_resumes_to_the_same_episodes(tmp_path):
+    """TPE as an arm of the tiny spec, run for real: its own candidates at the spec's budget, its Top phase, no Best;
+    the summary's arms table holds it; and a run cut after its first generation resumes to the same episodes
+    (TPE is told the recorded fitness again and asks the same candidates)."""
+    spec = write_variant(tmp_path, lambda raw: raw["protocol"]["ablations"].update(arms={"tpe": {"optimizer": "tpe"}}))
+    out = tmp_path / "run"
+    summary = run_benchmark(spec, GOOD, out, frames=False)
+    records = list(rec.read_records(out / "episodes.jsonl"))
+    assert by(records, "tpe") == {"optimized": 6, "top": 2}  # 3 candidates x 2 generations, no Best
+    assert by(records) == {"random": 2, "optimized": 6, "ablation-generation": 2, "best": 2, "top": 2}
+    assert summary["arms"]["libero_spatial"]["patch"]["tpe"]["top"]["episodes"] == 2
+    first_generation = [r for r in records if r.get("arm") == "tpe" and r.get("generation") == 0]
+    assert len({tuple(r["params_normalized"]) for r in first_generation}) == 3
+
+    part = tmp_path / "part"
+    shutil.copytree(out, part)
+    (part / "summary.json").unlink()
+    lines = (part / "episodes.jsonl").read_text().splitlines(keepends=True)
+    cut = [line for line in lines if not ('"arm":"tpe"' in line and '"generation":1' in line) and '"top"' not in line]
+    assert len(lines) - len(cut) == 3 + 2 * 2  # TPE's second generation, and both searches' Top phases
+    (part / "episodes.jsonl").write_text("".join(cut))
+    run_benchmark(spec, GOOD, part, resume=True, frames=False)
+    assert comparable(part / "episodes.jsonl") == comparable(out / "episodes.jsonl")
