@@ -21,6 +21,7 @@ import numpy as np
 import pytest
 
 from evabench.sim.scene import Observation
+from evabench.submission import load_submission
 from tests.helpers import REPO, free_port, freeze, kill
 
 TOY = REPO / "tests" / "plugins" / "toy_camera"
@@ -123,6 +124,7 @@ from vla_eval.specs import GRIPPER_CLOSE_POS, IMAGE_RGB, LANGUAGE, POSITION_DELT
 from evabench.policies.remote import axis_angle_to_quat, grip_quat, orient
 from evabench.policy import TaskContext
 from evabench.sim.scene import Observation
+from evabench.submission import load_submission
 
 config = json.loads(sys.argv[1])
 lock = threading.Lock()
@@ -368,3 +370,23 @@ class FakeDeployServer(ServerProcess):
     def log(self) -> list[dict]:
         """What the server received (and replied), oldest first, decoded by json-numpy itself."""
         return self._ask("GET", "/log")
+
+
+def gripper_processed(raw):
+    """The documented post-processing, written out: gripper above 0.5 -> -1 (open), below -> +1 (closed), 0.5 -> 0."""
+    out = np.array(raw, dtype=np.float64)
+    g = out[..., -1]
+    out[..., -1] = np.where(g > 0.5, -1.0, np.where(g < 0.5, 1.0, 0.0))
+    return out
+
+
+def reply_to(log, image):
+    """The one logged request whose image is `image`, and the server's reply to it."""
+    matches = [e for e in log if np.array_equal(e["payload"].get("image"), image)]
+    assert len(matches) == 1, f"{len(matches)} logged requests carry this image"
+    return matches[0]["reply"]
+
+
+def toy():
+    """The policy `evabench serve TOY` serves, loaded here."""
+    return load_submission(TOY).load_policy().policy

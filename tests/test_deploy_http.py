@@ -19,7 +19,7 @@ from evabench.policy import load_policy, task_context
 from evabench.sim.render import Camera, Drawing
 from evabench.sim.scene import LiberoScene, Observation
 from tests.helpers import REPO
-from tests.servers import FakeDeployServer
+from tests.servers import FakeDeployServer, gripper_processed, reply_to
 
 EXAMPLE = REPO / "examples" / "http-deploy"
 MINI_SMOKE = REPO / "tests" / "specs" / "mini-smoke.yaml"
@@ -63,21 +63,6 @@ def fake_observation(seed=0, size=256):
             "gripper_qpos": np.array([0.03, -0.03]),
         },
     )
-
-
-def gripper_processed(raw):
-    """The documented post-processing, written out: gripper above 0.5 -> -1 (open), below -> +1 (closed), 0.5 -> 0."""
-    out = np.array(raw, dtype=np.float64)
-    g = out[..., -1]
-    out[..., -1] = np.where(g > 0.5, -1.0, np.where(g < 0.5, 1.0, 0.0))
-    return out
-
-
-def reply_to(log, image):
-    """The one logged request whose image is `image`, and the server's reply to it."""
-    matches = [e for e in log if np.array_equal(e["payload"].get("image"), image)]
-    assert len(matches) == 1, f"{len(matches)} logged requests carry this image"
-    return matches[0]["reply"]
 
 
 # -- the wire format

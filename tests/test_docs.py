@@ -3,6 +3,7 @@ are real, README stays short, and docs/architecture.md's module map names every 
 
 from __future__ import annotations
 
+import ast
 import re
 from pathlib import Path
 
@@ -123,9 +124,10 @@ def defines(source: Path, name: str) -> bool:
     text = source.read_text()
     if re.search(rf"^(?:class|def) {name}\b|^{name}\b\s*[:=]", text, re.M):
         return True
-    for module, names in re.findall(r"^from (evabench[\w.]*) import \(?([^)]*?)\)?$", text, re.M | re.S):
-        if name in re.findall(r"\w+", names):
-            base = REPO / Path(*module.split("."))
+    for node in ast.parse(text).body:
+        imported = isinstance(node, ast.ImportFrom) and any(alias.name == name for alias in node.names)
+        if imported and (node.module or "").startswith("evabench"):
+            base = REPO / Path(*node.module.split("."))
             found = next((p for p in (base.with_suffix(".py"), base / "__init__.py") if p.is_file()), None)
             return found is not None and found != source and defines(found, name)
     return False

@@ -26,9 +26,8 @@ from evabench.serving import wire
 from evabench.serving.serve import PolicyServer, as_image, proprio_from_state
 from evabench.sim.render import Camera, Drawing
 from evabench.sim.scene import LiberoScene, Observation
-from evabench.submission import load_submission
 from tests.helpers import REPO, free_port
-from tests.servers import TOY, Server, fake_observation
+from tests.servers import Server, fake_observation, toy
 
 GOOD = REPO / "tests" / "plugins" / "submissions" / "good"
 CAMERAS = (Camera("agentview", 64, 64), Camera("wrist", 64, 64))
@@ -47,10 +46,6 @@ def server():
     s = Server()
     yield s
     s.kill()
-
-
-def toy():
-    return load_submission(TOY).load_policy().policy
 
 
 # -- the wire format

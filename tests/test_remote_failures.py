@@ -18,10 +18,18 @@ from evabench.policies.vlaeval import VlaEvalPolicy
 from evabench.policy import task_context
 from evabench.sim.render import Camera, Drawing
 from evabench.sim.scene import LiberoScene
-from evabench.submission import load_submission
 from tests.helpers import free_port
 from tests.plugins.stateful import StatefulPolicy
-from tests.servers import TOY, FakeDeployServer, Server, VlaEvalServer, fake_observation
+from tests.servers import (
+    TOY,
+    FakeDeployServer,
+    Server,
+    VlaEvalServer,
+    fake_observation,
+    gripper_processed,
+    reply_to,
+    toy,
+)
 
 OPTIONS = {"connect_timeout": 3.0, "reply_timeout": 10.0, "retries": 1, "retry_delay": 0.2}
 TASKS = [task_context("libero_spatial", 0, seed=s) for s in (5, 6, 7)]
@@ -69,9 +77,9 @@ class OpenPi(Stack):
         return f"ws://127.0.0.1:{port}"
 
     def reply(self, server, client, observation, task):
-        toy = load_submission(TOY).load_policy().policy
-        toy.reset(task)
-        return toy.act(observation)
+        local = toy()
+        local.reset(task)
+        return local.act(observation)
 
 
 class VlaEval(Stack):
@@ -111,13 +119,8 @@ class Deploy(Stack):
         return f"http://127.0.0.1:{port}/act"
 
     def reply(self, server, client, observation, task):
-        # The fake server's reply is a pure function of the request; its log holds each request and reply, and
-        # the client executes the gripper as OpenVLA's LIBERO evaluation does (above 0.5 open, below closed).
-        logged = [e for e in server.log() if np.array_equal(e["payload"].get("image"), client.last_request["image"])]
-        assert len(logged) == 1, f"{len(logged)} logged requests carry this image"
-        out = np.array(logged[0]["reply"], dtype=np.float64)
-        out[..., -1] = np.where(out[..., -1] > 0.5, -1.0, np.where(out[..., -1] < 0.5, 1.0, 0.0))
-        return out
+        # The fake server's reply is a pure function of the request; its log holds each request and reply.
+        return gripper_processed(reply_to(server.log(), client.last_request["image"]))
 
 
 STACKS = [OpenPi(), VlaEval(), Deploy()]

@@ -114,7 +114,7 @@ def speaks_grpc(conn, timeout: float) -> bool:
         conn.settimeout(left)
         try:
             chunk = conn.recv(9 - len(header))
-        except (TimeoutError, OSError):
+        except OSError:  # a timeout included
             return False
         if not chunk:
             return False
