@@ -40,7 +40,7 @@ def test_a_signal_stops_the_run_in_one_line_and_it_resumes(uninterrupted, tmp_pa
     else:
         os.kill(proc.pid, signum)
     _, err = proc.communicate(timeout=120)
-    assert proc.returncode == 128 + signum
+    assert proc.returncode == 128 + signum, err
     assert err == f"error: interrupted; {out} keeps every finished episode: continue with --resume\n"
     deadline = time.time() + 20
     while any(alive(w) for w in workers) and time.time() < deadline:
@@ -53,6 +53,31 @@ def test_a_signal_stops_the_run_in_one_line_and_it_resumes(uninterrupted, tmp_pa
     keys = [r["key"] for r in rec.read_records(out / "episodes.jsonl")]
     assert before < len(keys) == len(set(keys)) == 20
     assert comparable(out / "episodes.jsonl") == comparable(uninterrupted / "episodes.jsonl")
+
+
+CAUGHT_INSIDE_EXEC = """
+import sys
+from evabench.cli import leave
+try:
+    exec("raise KeyboardInterrupt")  # as a Ctrl-C landing in scipy's import, which cma makes mid-run
+except KeyboardInterrupt:
+    pass
+leave(130) if sys.argv[1] == "leave" else sys.exit(130)
+"""
+
+
+def test_an_interrupt_caught_inside_exec_source_still_exits_with_the_status_the_cli_chose(tmp_path):
+    """Why `python -m evabench.cli` ends through cli.leave: under `-m`, CPython 3.11 kills itself with SIGINT
+    at exit once a KeyboardInterrupt was raised inside exec'd source text, caught or not (the signal test above
+    failed so when its Ctrl-C landed in cma's import of scipy)."""
+    (tmp_path / "caught.py").write_text(CAUGHT_INSIDE_EXEC)
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+
+    def status(how):
+        return subprocess.run([sys.executable, "-m", "caught", how], cwd=tmp_path, env=env).returncode
+
+    assert status("leave") == 130
+    assert status("exit") == -signal.SIGINT, "CPython no longer kills itself here: cli.leave can go"
 
 
 def test_a_ctrl_c_while_workers_start_is_raised_after_and_the_workers_never_receive_it():

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from typing import NoReturn
 
 from evabench import __version__
 from evabench.cli import data, policies, results, runs, specs
@@ -35,6 +36,17 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+
+
+def leave(code: int) -> NoReturn:
+    """End the process with exit status `code`, as `python -m evabench.cli` does after `main()`.
+
+    CPython 3.11 remembers a KeyboardInterrupt raised inside source text run by `exec` (scipy's and cma's
+    imports run such text, and a Ctrl-C often lands there) even after it was caught, and a process started
+    with `-m` then kills itself with SIGINT at exit in place of the status it asked for. Running source text
+    again clears that memory (tests/test_signals.py shows both)."""
+    exec("pass")
+    sys.exit(code)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,7 +1,5 @@
 """`python -m evabench.cli`, as `evabench`."""
 
-import sys
+from evabench.cli import leave, main
 
-from evabench.cli import main
-
-sys.exit(main())
+leave(main())
