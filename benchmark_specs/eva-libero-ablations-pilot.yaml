@@ -12,6 +12,7 @@ description: >
 render:
   backend: egl
   profile: fast
+  profile_version: 1      # observed at the step's end, as the pilot was run
 suites:
   libero_spatial:
     tasks: all

@@ -38,6 +38,7 @@ description: >
 render:
   backend: egl
   profile: fast
+  profile_version: 1      # observed at the step's end, as its committed results were recorded
 
 suites:
   libero_spatial:

@@ -11,6 +11,7 @@ description: >
 render:
   backend: egl
   antialias: false        # as eva-libero-lite and the demonstrations
+  profile_version: 1      # observed at the step's end, as its committed results were recorded
 
 suites:
   libero_object:

@@ -18,6 +18,7 @@ description: >
 render:
   backend: egl
   antialias: false
+  profile_version: 1      # observed at the step's end, as its committed results were recorded
 
 suites:
   libero_object:

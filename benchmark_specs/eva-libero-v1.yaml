@@ -5,8 +5,12 @@
 # CPU one episode with two cameras takes about a minute.
 # Version 2 (2026-12-16): the light is computed per pixel, an exact Gaussian on
 # the task surface, with its own shadow map.
+# Version 3 (2026-12-21): the stock render profile's version 2: the policy is
+# handed its observation when stock LIBERO takes it (robosuite's sampling
+# instant, a physics substep before the step's end) and boxes are drawn as
+# MuJoCo draws them, so a clean episode is LIBERO's own, frame for frame.
 name: eva-libero-v1
-version: 2
+version: 3
 seed: 20261214
 description: >
   The standard evabench protocol: Clean, Random and Best failure rates for

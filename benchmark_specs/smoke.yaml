@@ -1,8 +1,12 @@
 # The smoke benchmark: the whole protocol on a few tasks with tiny budgets,
 # so that it runs end to end in minutes on a 2-core machine without a GPU.
 # Version 2 (2026-12-16): the light computed per pixel, an exact Gaussian.
+# Version 3 (2026-12-21): the stock render profile's version 2: the policy is
+# handed its observation when stock LIBERO takes it (robosuite's sampling
+# instant, a physics substep before the step's end) and boxes are drawn as
+# MuJoCo draws them, so a clean episode is LIBERO's own, frame for frame.
 name: eva-libero-smoke
-version: 2
+version: 3
 seed: 20261214
 description: >
   One task of LIBERO-Spatial and one of LIBERO-Object, two init states each,

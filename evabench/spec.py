@@ -18,7 +18,7 @@ from typing import Any
 
 from evabench.errors import SpecError, clip
 from evabench.sim import suites as libero_suites
-from evabench.sim.render import PROFILES, STOCK_DRAWING, Drawing
+from evabench.sim.render import PROFILE_VERSIONS, PROFILES, STOCK_DRAWING, Drawing
 from evabench.validation import did_you_mean, field_path, load_document, non_finite_numbers, path_inside
 from evabench.variations import PARAMETERS
 
@@ -38,7 +38,8 @@ class ParamBound:
 
 @dataclass(frozen=True)
 class RenderSettings:
-    """How the spec's cameras draw: a named render profile, and any of its knobs the spec sets itself."""
+    """How the spec's cameras draw and when the policy's observation is taken: a named, versioned render
+    profile, and any of its knobs the spec sets itself."""
 
     backend: str = "egl"
     """MUJOCO_GL backend: 'egl' (Mesa or NVIDIA) or 'osmesa'."""
@@ -47,18 +48,35 @@ class RenderSettings:
     about 6% of pixels (along edges) differ from LIBERO's own image."""
     profile: str = "stock"
     """The render profile the knobs start from (evabench.sim.render.PROFILES)."""
-    profile_version: int = 1
+    profile_version: int = PROFILES["stock"].version
+    """Its version: the current one unless the spec names an earlier one (evabench.sim.render.PROFILE_VERSIONS)."""
     reflections: bool = STOCK_DRAWING.reflections
     mesh_cell_mm: float = STOCK_DRAWING.mesh_cell_mm
     box_quads: int = STOCK_DRAWING.box_quads
+    observed_at: str = PROFILES["stock"].observed_at
+    """When within a step the observation is taken (evabench.sim.scene.OBSERVATION_INSTANTS)."""
 
     @classmethod
     def resolve(cls, raw: Mapping[str, Any]) -> RenderSettings:
-        """The profile's knobs (stock unless named), then those the spec writes itself."""
-        profile = PROFILES[raw.get("profile", "stock")]
-        knobs = {**dataclasses.asdict(profile.drawing), **{k: v for k, v in raw.items() if k != "profile"}}
+        """The profile's knobs (stock unless named; its current version unless named), then those the spec
+        writes itself. A version the profile never had is the spec builder's to report (`known_version`)."""
+        name = raw.get("profile", "stock")
+        version = raw.get("profile_version", PROFILES[name].version)
+        profile = PROFILE_VERSIONS.get((name, version), PROFILES[name])
+        written = {k: v for k, v in raw.items() if k not in ("profile", "profile_version")}
+        knobs = {**dataclasses.asdict(profile.drawing), "observed_at": profile.observed_at, **written}
         knobs["mesh_cell_mm"] = float(knobs["mesh_cell_mm"])  # 3 and 3.0 are one spec, with one hash
         return cls(profile=profile.name, profile_version=profile.version, **knobs)
+
+    @staticmethod
+    def known_version(raw: Mapping[str, Any]) -> str | None:
+        """Why `raw`'s profile version cannot be used, or None when it can."""
+        name = raw.get("profile", "stock")
+        version = raw.get("profile_version", PROFILES[name].version)
+        if (name, version) in PROFILE_VERSIONS:
+            return None
+        versions = sorted(v for n, v in PROFILE_VERSIONS if n == name)
+        return f"the {name} profile has versions {', '.join(map(str, versions))} (got {version})"
 
     @property
     def drawing(self) -> Drawing:
@@ -66,34 +84,42 @@ class RenderSettings:
 
     @property
     def stock(self) -> bool:
-        """Whether clean images are LIBERO's own (what VLAs are trained on), within a level on average."""
-        return self.drawing == PROFILES["stock"].drawing
+        """Whether clean images are LIBERO's own (what VLAs are trained on): drawn as a version of the stock
+        profile draws them."""
+        return any(p.drawing == self.drawing for (name, _), p in PROFILE_VERSIONS.items() if name == "stock")
 
     @property
     def overrides(self) -> dict[str, Any]:
         """The knobs the spec sets to other values than its profile's."""
-        base = dataclasses.asdict(PROFILES[self.profile].drawing)
-        return {k: v for k, v in dataclasses.asdict(self.drawing).items() if v != base[k]}
+        profile = PROFILE_VERSIONS[(self.profile, self.profile_version)]
+        base = {**dataclasses.asdict(profile.drawing), "observed_at": profile.observed_at}
+        mine = {**dataclasses.asdict(self.drawing), "observed_at": self.observed_at}
+        return {k: v for k, v in mine.items() if v != base[k]}
 
     def to_dict(self) -> dict[str, Any]:
         """Resolved, as the spec hash sees it. Specs from before profiles existed named only the backend and
-        anti-aliasing; with every other knob at the stock profile's they resolve as they did then, so their
-        hashes (and the results that cite them) still hold."""
+        anti-aliasing; with every other knob at the stock profile's version 1 they resolve as they did then,
+        and the observation instant of version 1 is left out, so their hashes (and the results that cite
+        them) still hold."""
         if (self.profile, self.profile_version) == ("stock", 1) and set(self.overrides) <= {"antialias"}:
             return {"backend": self.backend, "antialias": self.antialias}
-        return dataclasses.asdict(self)
+        out = dataclasses.asdict(self)
+        if out["observed_at"] == "step_end":
+            del out["observed_at"]
+        return out
 
     def describe(self) -> str:
         """One line for a reader: the profile, what the spec changed of it, and whether it is LIBERO's image."""
         name = f"{self.profile} profile v{self.profile_version}"
         changed = self.overrides
         if not changed:
-            return f"{name}: {PROFILES[self.profile].about}"
+            return f"{name}: {PROFILE_VERSIONS[(self.profile, self.profile_version)].about}"
         words = {
             "antialias": lambda on: "4x multisampling" if on else "no anti-aliasing",
             "reflections": lambda on: "mirror reflections" if on else "no mirror reflections",
             "mesh_cell_mm": lambda mm: f"meshes clustered at {mm:g} mm" if mm else "whole meshes",
             "box_quads": lambda n: f"boxes of {n}x{n} quads",
+            "observed_at": lambda at: "observed when LIBERO observes" if at == "robosuite" else "observed at step end",
         }
         text = f"{name} with {', '.join(words[k](v) for k, v in changed.items())}"
         return text if self.stock else f"{text}; clean images differ from stock LIBERO's"
@@ -331,12 +357,18 @@ class _Builder:
             version=raw["version"],
             seed=raw["seed"],
             description=raw.get("description", ""),
-            render=RenderSettings.resolve(raw.get("render", {})),
+            render=self.render(raw.get("render", {})),
             suites=suites,
             variations=variations,
             protocol=protocol,
             source=source,
         )
+
+    def render(self, body: dict[str, Any]) -> RenderSettings:
+        why = RenderSettings.known_version(body)
+        if why:
+            self.problem(["render", "profile_version"], why)
+        return RenderSettings.resolve(body)
 
     def suite(self, name: str, body: dict[str, Any]) -> SuiteSettings | None:
         where = ["suites", name]

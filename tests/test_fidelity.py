@@ -1,15 +1,20 @@
-"""evabench's clean scene is LIBERO's own: its frames equal stock LIBERO's at the same state.
+"""evabench's clean episode is LIBERO's own: what the policy is handed equals what stock LIBERO hands it.
 
-VLAs are trained on stock LIBERO renders, so a clean episode must show what
-`OffScreenRenderEnv` shows. Stock LIBERO is built here as its users build it,
-given evabench's fixture layout (LIBERO draws fixtures at random each reset),
-set to the same official init state, and its camera observations (robosuite's
-images are upside down) are compared with evabench's, both cameras, under the
-stock render setting. The fast setting (no anti-aliasing) may differ, and is
-named as such on every result made with it.
+VLAs are trained on stock LIBERO renders and evaluated on its timing, so a clean
+episode must show what `OffScreenRenderEnv` shows, when it shows it. Stock LIBERO
+is built here as its users build it, given evabench's fixture layout (LIBERO
+draws fixtures at random each reset), set to the same official init state, and
+its camera observations (robosuite's images are upside down) are compared with
+evabench's, both cameras, under the stock render profile: at the init state,
+and over whole episodes in which both are given the same actions. The fast
+profile (no anti-aliasing) differs, and is named as such on every result made
+with it.
 """
 
 from __future__ import annotations
+
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -17,6 +22,7 @@ import pytest
 from evabench.sim.render import Camera, Drawing
 from evabench.sim.scene import LiberoScene
 from evabench.spec import RenderSettings
+from tests.helpers import REPO
 
 SIZE = 128
 SUITES = ("libero_spatial", "libero_object", "libero_goal", "libero_10")
@@ -69,5 +75,35 @@ def test_clean_frames_are_stock_liberos(pair, camera):
     suite, ours, theirs = pair
     assert RenderSettings().stock  # the default is the stock setting
     mean, share = difference(ours[camera], theirs[camera])
-    assert mean <= 1.0, f"{suite} {camera}: mean difference {mean:.2f} levels from stock LIBERO"
-    assert share < 0.005, f"{suite} {camera}: {share:.2%} of pixels off by more than 10 levels"
+    assert np.array_equal(ours[camera], theirs[camera]), f"{suite} {camera}: {mean:.3f} levels, {share:.2%} > 10"
+
+
+#: A task per suite whose oracle episode is short, and an init state no demonstration used.
+EPISODES = {"libero_spatial": (0, 1), "libero_object": (0, 1), "libero_goal": (1, 1), "libero_10": (3, 1)}
+
+
+def _episode(*args: str) -> None:
+    done = subprocess.run(
+        [sys.executable, "-m", "tests.stock_episode", *args], cwd=REPO, capture_output=True, text=True
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("suite", SUITES)
+def test_a_clean_episode_hands_the_policy_what_stock_libero_hands_it_at_every_step(suite, tmp_path):
+    """The oracle drives evabench for a whole episode; stock LIBERO is given the same actions from the same
+    init state. At every step the frames of both cameras are bit for bit stock's, and so are the joints, the
+    hand, the gripper and every object's position (all taken at robosuite's sampling instant, after the 24th of
+    the step's 25 substeps), and success comes at the same step (judged at the step's end)."""
+    task, init = EPISODES[suite]
+    ours, theirs = tmp_path / "evabench.npz", tmp_path / "stock.npz"
+    _episode("evabench", suite, str(task), str(init), str(ours))
+    _episode("stock", suite, str(task), str(init), str(ours), str(theirs))
+    ours, theirs = np.load(ours), np.load(theirs)
+    assert ours["success"].any(), f"{suite}: the oracle did not finish task {task}; pick another"
+    assert np.array_equal(ours["success"], theirs["success"])
+    assert set(theirs.files) <= set(ours.files) and any(k.startswith("object_") for k in theirs.files)
+    for key in theirs.files:
+        for step, (mine, stock) in enumerate(zip(ours[key], theirs[key], strict=True)):
+            assert np.array_equal(mine, stock), f"{suite}: {key} differs from stock's at step {step}"

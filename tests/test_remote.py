@@ -94,26 +94,29 @@ def test_the_format_is_openpis_msgpack_numpy():
 # -- conversions
 
 
-def test_state_is_robosuites_eef_state(scene):
-    """The 8-D state equals what robosuite's own observation gives (LIBERO's datasets were recorded from it)."""
+def test_state_is_robosuites_eef_state():
+    """The 8-D state equals what robosuite's own observation gives (LIBERO's datasets were recorded from it).
+    robosuite's sensors read the live state, so the scene observes at the step's end here; that the observation
+    is taken at robosuite's instant otherwise is tests/test_fidelity.py's to show."""
     import robosuite.utils.transform_utils as T
 
-    scene.reset(1)
-    rng = np.random.default_rng(3)
-    for _ in range(4):
-        obs = scene.env._get_observations(force_update=True)
-        expected = np.concatenate(
-            [obs["robot0_eef_pos"], T.quat2axisangle(obs["robot0_eef_quat"].copy()), obs["robot0_gripper_qpos"]]
-        )
-        proprio = scene.proprio()
-        np.testing.assert_allclose(libero_state(proprio), expected, atol=1e-9)
-        np.testing.assert_array_equal(proprio["eef_quat"], obs["robot0_eef_quat"])
-        # and back: the server rebuilds both quaternions from it, up to their sign
-        rebuilt = proprio_from_state(expected)
-        for key in ("eef_quat", "grip_quat"):
-            assert abs(float(np.dot(rebuilt[key], proprio[key]))) == pytest.approx(1.0, abs=1e-9)
-        np.testing.assert_array_equal(rebuilt["eef_pos"], expected[:3])
-        scene.step(np.concatenate([rng.uniform(-0.5, 0.5, 6), [-1.0]]))
+    with LiberoScene("libero_spatial", 0, observed_at="step_end") as scene:
+        scene.reset(1)
+        rng = np.random.default_rng(3)
+        for _ in range(4):
+            obs = scene.env._get_observations(force_update=True)
+            expected = np.concatenate(
+                [obs["robot0_eef_pos"], T.quat2axisangle(obs["robot0_eef_quat"].copy()), obs["robot0_gripper_qpos"]]
+            )
+            proprio = scene.proprio()
+            np.testing.assert_allclose(libero_state(proprio), expected, atol=1e-9)
+            np.testing.assert_array_equal(proprio["eef_quat"], obs["robot0_eef_quat"])
+            # and back: the server rebuilds both quaternions from it, up to their sign
+            rebuilt = proprio_from_state(expected)
+            for key in ("eef_quat", "grip_quat"):
+                assert abs(float(np.dot(rebuilt[key], proprio[key]))) == pytest.approx(1.0, abs=1e-9)
+            np.testing.assert_array_equal(rebuilt["eef_pos"], expected[:3])
+            scene.step(np.concatenate([rng.uniform(-0.5, 0.5, 6), [-1.0]]))
 
 
 def test_orientations_are_their_own_inverse_and_resize_pads():

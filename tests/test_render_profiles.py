@@ -49,18 +49,45 @@ def test_a_spec_names_a_profile_and_may_change_its_knobs(spec_writer):
 
     stock = with_render(spec_writer, {})
     assert stock.render.drawing == STOCK_DRAWING and stock.render.stock
-    assert stock.render.describe().startswith("stock profile v1: LIBERO's own image")
+    assert stock.render.observed_at == "robosuite"
+    assert stock.render.describe().startswith("stock profile v2: LIBERO's own observation")
 
 
-def test_specs_without_a_profile_keep_the_hash_they_had(spec_writer):
-    """The resolved render section of a stock spec is what it was before profiles: committed results cite it."""
-    plain = with_render(spec_writer, {"backend": "egl", "antialias": False})
+def test_a_spec_may_name_an_earlier_profile_version_and_gets_what_it_drew(spec_writer):
+    old = with_render(spec_writer, {"profile_version": 1})
+    assert (old.render.profile_version, old.render.box_quads, old.render.observed_at) == (1, 32, "step_end")
+    assert old.render.stock and not old.render.overrides
+    assert old.render.describe().startswith("stock profile v1: LIBERO's own image")
+    fast = with_render(spec_writer, {"profile": "fast", "profile_version": 1})
+    assert fast.render.drawing == PROFILES["fast"].drawing and fast.render.observed_at == "step_end"
+    moved = with_render(spec_writer, {"profile": "fast", "observed_at": "step_end"})
+    assert moved.render.overrides == {"observed_at": "step_end"}
+    assert "observed at step end" in moved.render.describe()
+    for render, why in (({"profile_version": 3}, "the stock profile has versions 1, 2 (got 3)"),
+                        ({"profile": "fast", "profile_version": 7}, "the fast profile has versions 1, 2 (got 7)"),
+                        ({"observed_at": "midway"}, "render.observed_at")):  # fmt: skip
+        path = spec_writer(lambda raw, render=render: raw.__setitem__("render", render))
+        with pytest.raises(SpecError) as failed:
+            load_spec(path)
+        assert str(path) in str(failed.value) and why in str(failed.value)
+        if "versions" in why:
+            assert f"{path}: render.profile_version: {why}" in str(failed.value)
+
+
+def test_specs_of_version_1_keep_the_hash_they_had(spec_writer):
+    """The resolved render section of a spec pinned to a profile's version 1 is what it was before profile
+    versions (and, for stock, before profiles): committed results cite it. The current versions hash anew."""
+    plain = with_render(spec_writer, {"backend": "egl", "antialias": False, "profile_version": 1})
     assert plain.to_dict()["render"] == {"backend": "egl", "antialias": False}
-    named = with_render(spec_writer, {"backend": "egl", "antialias": False, "profile": "stock", "box_quads": 32})
+    named = with_render(
+        spec_writer, {"backend": "egl", "antialias": False, "profile": "stock", "box_quads": 32, "profile_version": 1}
+    )
     assert named.hash == plain.hash
-    fast = with_render(spec_writer, {"profile": "fast"}).to_dict()["render"]
+    fast = with_render(spec_writer, {"profile": "fast", "profile_version": 1}).to_dict()["render"]
     assert fast == {"backend": "egl", "profile": "fast", "profile_version": 1,
                     **dataclasses.asdict(PROFILES["fast"].drawing)}  # fmt: skip
+    current = with_render(spec_writer, {"backend": "egl", "antialias": False})
+    assert current.hash != plain.hash and current.to_dict()["render"]["observed_at"] == "robosuite"
 
 
 def test_the_schema_offers_the_profiles_there_are(spec_writer):
@@ -144,7 +171,7 @@ def test_the_fast_profile_leaves_physics_exactly_as_the_stock_one():
 
 
 def test_coarser_boxes_shade_the_table_a_little_differently(spatial):
-    coarse = draw(spatial, Drawing(antialias=False, box_quads=4))
-    fine = draw(spatial, Drawing(antialias=False))
+    coarse = draw(spatial, Drawing(antialias=False))  # MuJoCo's 4x4, as stock LIBERO draws
+    fine = draw(spatial, Drawing(antialias=False, box_quads=32))  # the stock profile's version 1
     change = np.abs(coarse["agentview"].astype(int) - fine["agentview"]).mean()
     assert 0 < change < 3, change  # MuJoCo lights per vertex: the table's shading follows its grid

@@ -297,3 +297,58 @@ def test_fixtures_are_placed_the_same_way_by_every_scene(spatial_scene, smoke_sp
     for name, pos in ours.items():
         assert np.array_equal(pos, theirs[name])
         assert pos[2] > 0.85  # standing on the table, not at the world origin
+
+
+def test_the_sample_clock_samples_at_the_substeps_robosuites_own_observable_does():
+    """SampleClock against robosuite's `Observable` itself: the same forced samples at each episode start (a
+    reset and set_init_state), then 25 substeps a step, for 40 episodes of 300 steps, the float wrap included."""
+    from robosuite.utils.observables import Observable, sensor
+
+    from evabench.sim.scene import SampleClock
+
+    taken: list[int] = []
+
+    @sensor(modality="proprio")
+    def counter(obs_cache):
+        taken.append(1)
+        return np.zeros(1)
+
+    theirs = Observable("counter", counter, sampling_rate=20)
+    ours = SampleClock(1.0 / 20, 0.002)
+    mine, stock, at = [], [], []
+    for _episode in range(40):
+        theirs.reset()
+        taken.clear()
+        theirs.update(0.002, {}, force=True)
+        theirs.update(0.002, {}, force=True)
+        ours.restart()
+        for substep in range(300 * 25):
+            before = len(taken)
+            theirs.update(0.002, {})
+            stock.append(len(taken) > before)
+            mine.append(ours.update())
+            if mine[-1]:
+                at.append(substep % 25)
+    assert mine == stock
+    assert sum(mine) == 40 * 300 and set(at) == {23}  # once a step, after its 24th substep
+
+
+def test_the_observation_instant_changes_what_is_seen_never_the_physics():
+    """The same actions in a scene observed at robosuite's instant and in one observed at the step's end: the
+    simulator states agree at every step; the end-of-step observation is the state the step ended in, the
+    other an earlier one (the arm is moving)."""
+    rng = np.random.default_rng(5)
+    actions = np.clip(rng.normal(0, 0.5, (12, 7)), -1, 1)
+    states, seen = {}, {}
+    for at in ("robosuite", "step_end"):
+        with LiberoScene("libero_spatial", 0, observed_at=at) as scene:
+            scene.reset(2)
+            states[at], seen[at] = [], []
+            for action in actions:
+                scene.step(action)
+                states[at].append(scene.sim_state())
+                seen[at].append(scene.observe().proprio["joint_pos"])
+                if at == "step_end":
+                    assert np.array_equal(seen[at][-1], scene.data.qpos[scene.robot._ref_joint_pos_indexes])
+    assert all(np.array_equal(a, b) for a, b in zip(states["robosuite"], states["step_end"], strict=True))
+    assert not any(np.array_equal(a, b) for a, b in zip(seen["robosuite"], seen["step_end"], strict=True))

@@ -187,7 +187,8 @@ def test_episodes_over_the_wire_equal_in_process_ones(tmp_module, scene, statefu
     remote.close()
 
     # the toy policy reads both images (mirroring changes its actions), the instruction, reset and eef_quat,
-    # which arrives through vla-eval's float32 axis-angle: equal to within that rounding
+    # which arrives through vla-eval's float32 axis-angle: equal to within that rounding (the toy weighs eef_quat
+    # by 0.01; measured up to 1.3e-6 apart in its actions, at a state where the hand's quaternion is ill-conditioned)
     toy = VlaEvalServer(tmp_module, "toy", params=TOY_PARAMS)
     try:
         remote = VlaEvalPolicy(port=toy.port, execute_steps=2, binarize_gripper=False, **FAST)
@@ -198,7 +199,7 @@ def test_episodes_over_the_wire_equal_in_process_ones(tmp_module, scene, statefu
             there = run_episode(scene, remote, ctx, init, max_steps=6, call_timeout=20)
             assert here.error is None and there.error is None, there.error
             assert (there.steps, there.act_calls) == (here.steps, here.act_calls) == (6, 3)
-            np.testing.assert_allclose(there.actions, here.actions, rtol=0, atol=1e-6)
+            np.testing.assert_allclose(there.actions, here.actions, rtol=0, atol=1e-5)
             runs.append(here.actions)
         assert not np.allclose(runs[0], runs[1])
         remote.close()
@@ -534,12 +535,15 @@ def asking_server(tmp_module):
     server.kill()
 
 
-@pytest.fixture(scope="module")
-def stock_scene():
+@pytest.fixture(scope="module", params=["robosuite"])
+def stock_scene(request):
+    """A LIBERO-Spatial scene drawn with the stock profile; observed at robosuite's instant unless a test asks
+    for another (`indirect` parametrization)."""
     from evabench.spec import RenderSettings
 
     cameras = (Camera("agentview", STOCK_SIZE, STOCK_SIZE), Camera("wrist", STOCK_SIZE, STOCK_SIZE))
-    with LiberoScene("libero_spatial", 0, cameras=cameras, drawing=RenderSettings().drawing) as s:
+    drawing = RenderSettings().drawing
+    with LiberoScene("libero_spatial", 0, cameras=cameras, drawing=drawing, observed_at=request.param) as s:
         yield s
 
 
@@ -563,8 +567,10 @@ def frame(payload: dict, image_format: str) -> bytes:
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("stock_scene", ["step_end"], indirect=True)
 def test_the_observation_is_vla_evals_make_obs_at_the_same_state(stock_scene, asking_server):
-    """At one MuJoCo state: vla-eval's make_obs on robosuite's own observation of it, and ours, byte for byte."""
+    """At one MuJoCo state: vla-eval's make_obs on robosuite's own observation of it, and ours, byte for byte.
+    robosuite's observables are forced at the live state here, so the scene observes at the step's end."""
     from vla_eval.benchmarks.libero.benchmark import LIBEROBenchmark
 
     scene = stock_scene
@@ -616,7 +622,7 @@ def test_the_observation_is_vla_evals_make_obs_at_the_same_state(stock_scene, as
 def test_the_first_observation_is_vla_evals_libero_benchmark_episode_start(stock_scene, asking_server):
     """vla-eval's LIBEROBenchmark runs its own episode start (stock env, init state, 10 wait steps) at evabench's
     fixture layout; evabench's reset and wait_steps reach the same simulator state bit for bit, and send its
-    observation within the renderer's and robosuite's sampling differences."""
+    observation: the same images and state, bit for bit."""
     import anyio
     from libero.libero import benchmark
     from libero.libero.envs import OffScreenRenderEnv
@@ -658,13 +664,14 @@ def test_the_first_observation_is_vla_evals_libero_benchmark_episode_start(stock
         for name in ("agentview", "wrist"):
             a, b = ours["images"][name].astype(int), theirs["images"][name].astype(int)
             assert ours["images"][name].shape == theirs["images"][name].shape == (STOCK_SIZE, STOCK_SIZE, 3)
-            mean, share = np.abs(a - b).mean(), (np.abs(a - b).max(axis=2) > 10).mean()
-            assert mean <= 1.0 and share < 0.005, (name, mean, share)  # as tests/test_fidelity.py holds renders
-            assert np.abs(a[:, ::-1] - b).mean() > 10 * mean  # and not the mirrored picture
+            assert np.array_equal(a, b), (name, np.abs(a - b).mean())
+            assert np.abs(a[:, ::-1] - b).mean() > 1.0  # and not the mirrored picture
         for key in ("states", "controller_states"):
             assert ours[key].dtype == theirs[key].dtype
-            # robosuite samples its observables one physics substep (of 25) before the step ends, evabench after
-            np.testing.assert_allclose(ours[key], theirs[key], rtol=0, atol=1e-4)
+        np.testing.assert_array_equal(ours["states"], theirs["states"])  # both taken at robosuite's instant
+        # vla-eval reads the OSC controller's pose, which the controller last updated at the start of the step's
+        # last substep; ours is the hand's pose at robosuite's sampling instant, a substep earlier
+        np.testing.assert_allclose(ours["controller_states"], theirs["controller_states"], rtol=0, atol=1e-4)
 
         # one step: vla-eval executes a gripper of 0 as closing, as this client sends it to evabench
         action = np.array([0.4, -0.3, 0.2, 0.1, -0.1, 0.2, 0.0])

@@ -187,7 +187,9 @@ def _replay_task(spec_path: str, records: list[dict[str, Any]], refs: dict) -> l
     if _scene_cache.get("key") != (spec_path, suite, task):
         if "scene" in _scene_cache:
             _scene_cache.pop("scene").close()
-        _scene_cache["scene"] = LiberoScene(suite, task, variations=spec.variations, cameras=())
+        _scene_cache["scene"] = LiberoScene(
+            suite, task, variations=spec.variations, cameras=(), observed_at=spec.render.observed_at
+        )  # the recorded hand path was observed at the spec's instant
         _scene_cache["key"] = (spec_path, suite, task)
     scene = _scene_cache["scene"]
     out = []

@@ -11,6 +11,7 @@ from evabench.data.demos import DemoPlan, collect, collect_plan, parse_cameras, 
 from evabench.errors import UserError
 from evabench.policies.visuomotor.train import TrainConfig, file_digest, train
 from evabench.sim.render import PROFILES, Camera
+from evabench.sim.scene import OBSERVATION_INSTANTS
 
 
 def register(sub) -> None:
@@ -36,6 +37,8 @@ def register_demos(subparsers) -> None:
     p.add_argument("--antialias", action="store_true", help="multisampled rendering (match the evaluation spec)")
     p.add_argument("--profile", choices=sorted(PROFILES),
                    help="draw with this render profile (match the evaluation spec's render.profile)")  # fmt: skip
+    p.add_argument("--observed-at", choices=OBSERVATION_INSTANTS, default="robosuite",
+                   help="when within a step the observation is taken (default: where LIBERO takes it)")  # fmt: skip
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--noise", type=float, default=0.0, help="std of noise on executed arm commands")
     p.add_argument("--learner", help="submission folder: collect a DAgger round with it acting")
@@ -77,6 +80,7 @@ def cmd_demos(args) -> int:
         wait_steps=args.wait_steps,
         antialias=args.antialias,
         profile=args.profile,
+        observed_at=args.observed_at,
         seed=args.seed,
         noise=args.noise,
         learner=str(args.learner) if args.learner else None,

@@ -75,6 +75,7 @@ def adversarial_plan(run: Path, spec_path: Path | None, *, per_task: int, inits:
         max_steps=suite.max_steps,
         wait_steps=spec.protocol.wait_steps,
         antialias=spec.render.antialias,
+        observed_at=spec.render.observed_at,
         seed=seed,
         keep_failures=False,
         spec=str(spec.source),

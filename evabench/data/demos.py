@@ -124,6 +124,9 @@ class DemoPlan:
     profile: str | None = None
     """A render profile (evabench.sim.render.PROFILES) the cameras draw with instead of `antialias` alone; match the
     spec the policy will be evaluated with (eva-libero-ablations: fast)."""
+    observed_at: str = "robosuite"
+    """When within a step the observation is taken (evabench.sim.scene.OBSERVATION_INSTANTS); plans written
+    before it observed at the step's end. A spec's plan takes its spec's."""
 
     def jobs(self) -> list[DemoJob]:
         if self.episodes:
@@ -140,6 +143,8 @@ class DemoPlan:
         for name in ("spec", "spec_hash", "episodes", "keep_per_group", "profile"):
             if not data[name]:
                 del data[name]
+        if data["observed_at"] == "step_end":
+            del data["observed_at"]
         return data
 
 
@@ -207,9 +212,11 @@ class Collector:
         self.scenes: dict[int, Any] = {}
         self.variations: Any = ()
         self.drawing = PROFILES[plan.profile].drawing if plan.profile else Drawing(antialias=plan.antialias)
+        self.observed_at = plan.observed_at
         if plan.spec is not None:
             spec = load_plan_spec(plan)
             self.variations, self.drawing = spec.variations, spec.render.drawing
+            self.observed_at = spec.render.observed_at
 
     def scene(self, task: int):
         from evabench.sim.scene import LiberoScene
@@ -219,8 +226,13 @@ class Collector:
                 old.close()
             self.scenes = {
                 task: LiberoScene(
-                    self.plan.suite, task, variations=self.variations, cameras=self.plan.cameras, drawing=self.drawing
-                )  # fmt: skip
+                    self.plan.suite,
+                    task,
+                    variations=self.variations,
+                    cameras=self.plan.cameras,
+                    drawing=self.drawing,
+                    observed_at=self.observed_at,
+                )
             }
         return self.scenes[task]
 
@@ -386,6 +398,7 @@ def plan_from_json(data: dict[str, Any]) -> DemoPlan:
         ),
         keep_per_group=data.get("keep_per_group"),
         profile=data.get("profile"),
+        observed_at=data.get("observed_at", "step_end"),
     )
 
 

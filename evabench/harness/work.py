@@ -186,6 +186,7 @@ class Worker:
             variations=self.spec.variations,
             cameras=self.policy.interface.cameras,
             drawing=self.spec.render.drawing,
+            observed_at=self.spec.render.observed_at,
         )
         self.scenes[key] = scene
         self.builds += 1

@@ -33,7 +33,14 @@ def preview_frames(
     camera: Camera,
 ) -> list[Frame]:
     """Render the first observation of an episode for each parameter vector (physical units)."""
-    with LiberoScene(suite, task, variations=spec.variations, cameras=[camera], drawing=spec.render.drawing) as scene:
+    with LiberoScene(
+        suite,
+        task,
+        variations=spec.variations,
+        cameras=[camera],
+        drawing=spec.render.drawing,
+        observed_at=spec.render.observed_at,
+    ) as scene:
         frames = []
         for values in params if variation else [None]:
             start = scene.reset(init_index, variation, values)

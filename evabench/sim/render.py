@@ -38,10 +38,8 @@ from evabench.sim.render_context import RenderContext
 #: Camera names a policy may ask for, with the robosuite names they stand for.
 CAMERA_ALIASES = {"agentview": "agentview", "wrist": "robot0_eye_in_hand"}
 
-#: Boxes (the tables) are drawn as this many quads per edge of each face, as before the light was drawn per
-#: pixel (MuJoCo's default is 4): the committed results' clean images stay bit for bit what they were, and
-#: LIBERO's own render differs from it by under a level on average (tests/test_fidelity.py).
-BOX_SUBDIVISIONS = 32
+#: Quads per edge of each face of a box (the tables): MuJoCo's default, and so what stock LIBERO draws.
+BOX_QUADS = 4
 
 #: Side of the square depth map rendered from an added light for its shadows.
 SHADOW_MAP_SIZE = 256
@@ -58,36 +56,64 @@ class Drawing:
     mesh_cell_mm: float = 0.0
     """Meshes drawn simplified by vertex clustering on a grid of this pitch (mm); 0 draws them whole. Physics,
     contacts and every privileged quantity use the full meshes: only what the GL context draws changes."""
-    box_quads: int = BOX_SUBDIVISIONS
+    box_quads: int = BOX_QUADS
     """Quads per face edge of a box (MuJoCo's `numquads`); the added light is per pixel and needs none."""
 
 
 @dataclass(frozen=True)
 class RenderProfile:
-    """A named, versioned set of drawing knobs. A profile's knobs never change under its version."""
+    """A named, versioned set of drawing knobs, with the instant the observation is taken
+    (evabench.sim.scene.OBSERVATION_INSTANTS). A profile's knobs never change under its version."""
 
     name: str
     version: int
     drawing: Drawing
     about: str
+    observed_at: str = "robosuite"
 
 
-#: The stock profile's drawing: LIBERO's own image.
-STOCK_DRAWING = Drawing()
+_FAST = Drawing(antialias=False, reflections=False, mesh_cell_mm=3.0, box_quads=4)
 
-#: The render profiles a spec can name. `fast`'s image change against `stock` is measured by `python -m bench
-#: --only profiles` (bench/README.md).
+#: The render profiles a spec can name, each at its current version. `fast`'s image change against `stock` is
+#: measured by `python -m bench --only profiles` (bench/README.md).
 PROFILES = {
     "stock": RenderProfile(
-        "stock", 1, STOCK_DRAWING, "LIBERO's own image (4x multisampling), within a level of it on average"
+        "stock", 2, Drawing(), "LIBERO's own observation: its image bit for bit, taken at the instant it takes it"
     ),
     "fast": RenderProfile(
         "fast",
-        1,
-        Drawing(antialias=False, reflections=False, mesh_cell_mm=3.0, box_quads=4),
+        2,
+        _FAST,
         "no anti-aliasing, no mirror reflections, meshes clustered at 3 mm, boxes of 4x4 quads (for CPU work)",
     ),
 }
+
+#: Every version of every profile: the retired ones still draw what the results that cite them recorded.
+#: Version 1 took the observation at the end of the step, one physics substep after stock LIBERO, and its
+#: stock profile drew boxes of 32x32 quads.
+PROFILE_VERSIONS = {
+    (p.name, p.version): p
+    for p in (
+        *PROFILES.values(),
+        RenderProfile(
+            "stock",
+            1,
+            Drawing(box_quads=32),
+            "LIBERO's own image (4x multisampling), within a level of it on average",
+            "step_end",
+        ),
+        RenderProfile(
+            "fast",
+            1,
+            _FAST,
+            "no anti-aliasing, no mirror reflections, meshes clustered at 3 mm, boxes of 4x4 quads (for CPU work)",
+            "step_end",
+        ),
+    )
+}
+
+#: The stock profile's drawing: LIBERO's own image.
+STOCK_DRAWING = PROFILES["stock"].drawing
 
 
 @dataclass(frozen=True)

@@ -6,6 +6,11 @@ its texture) to the scene XML, compiles it, and from then on changes only the
 compiled model and data: `reset(init_index, variation, params)` starts an
 episode, `step(action)` advances it, `observe()` returns what the policy sees.
 
+What the policy sees is taken where stock LIBERO takes it (`observed_at`
+"robosuite"): robosuite samples its observables on a clock of its own, within
+the step's physics substeps (usually after the 24th of 25), while success is
+judged on the state at the end of the step. `SampleClock` keeps that clock.
+
 Every reset goes through the same path (mj_resetData, a fresh controller, the
 gripper's command cleared, the init state, the variation), so an episode is a
 function of (init state, variation, params, actions) alone, however many
@@ -34,6 +39,47 @@ from evabench.variations import Variation, make_variation
 #: The action that holds the arm still with the gripper open (LIBERO's OSC_POSE convention).
 HOLD_ACTION = np.array([0, 0, 0, 0, 0, 0, -1], dtype=np.float64)
 ACTION_DIM = 7
+
+
+#: When within a control step the policy's observation is taken: "robosuite", where stock LIBERO takes it
+#: (robosuite's observable clock, `SampleClock`), or "step_end", after the step's last physics substep, as
+#: evabench did before; results recorded then cite specs that name it.
+OBSERVATION_INSTANTS = ("robosuite", "step_end")
+
+
+class SampleClock:
+    """robosuite's observable clock (`Observable.update`, no delay), operation for operation, so that its
+    floating-point wrap-around falls where robosuite's does.
+
+    Each physics substep is one update of `tick` seconds. An update samples when the clock has not sampled
+    in the current period of `period` seconds, or when forced; once the clock passes the period it wraps by
+    modulo and a new period begins. A forced update also advances the clock: stock LIBERO forces one in
+    `reset()` and one in `set_init_state()`, so its first period ends after the 23rd substep and it samples
+    after the 24th, not always (the modulo drifts in the last bits)."""
+
+    def __init__(self, period: float, tick: float):
+        self.period = period
+        self.tick = tick
+        self.elapsed = 0.0
+        self.sampled = False
+
+    def restart(self) -> None:
+        """As stock's `reset()` then `set_init_state()`: the clock zeroed, then two forced samples."""
+        self.elapsed = 0.0
+        self.update(force=True)
+        self.update(force=True)
+
+    def update(self, *, force: bool = False) -> bool:
+        """One substep: whether it samples."""
+        self.elapsed += self.tick
+        takes = force or (not self.sampled and self.period >= self.elapsed)
+        if takes:
+            self.sampled = True
+        if self.elapsed >= self.period:
+            takes = takes or not self.sampled  # robosuite samples late then (and warns)
+            self.elapsed %= self.period
+            self.sampled = False
+        return takes
 
 
 @dataclass(frozen=True)
@@ -152,8 +198,12 @@ class LiberoScene:
         variations: Mapping[str, Any] | Iterable[Any] = (),
         cameras: Sequence[Camera] = (),
         drawing: Drawing = STOCK_DRAWING,
+        observed_at: str = "robosuite",
     ):
         from libero.libero.envs.env_wrapper import ControlEnv
+
+        if observed_at not in OBSERVATION_INSTANTS:
+            raise ValueError(f"observed_at must be one of {', '.join(OBSERVATION_INSTANTS)}, not {observed_at!r}")
 
         self.task = libero_suites.task_info(suite, task)
         self.init_states = libero_suites.init_states(suite, task)
@@ -187,6 +237,10 @@ class LiberoScene:
         self._fresh_robot: dict[str, dict[str, Any]] | None = None
         self._hand_body = self.model.body(self.robot.robot_model.eef_name).id
         self._substeps = int(round(self.env.control_timestep / self.env.model_timestep))
+        # Where the observation is taken mid-step, it is a copy of the data at that substep (0.05-0.07 ms).
+        self.observed_at = observed_at
+        self._clock = SampleClock(1.0 / self.env.control_freq, self.env.model_timestep)
+        self._snapshot = mujoco.MjData(self.model) if observed_at == "robosuite" else None
         # The build's leftovers go back, and the model data only a renderer reads moves to disk, whence the
         # renderer's upload reads it (evabench/sim/memory.py): a LIBERO-Object scene holds 0.8 GiB less.
         memory.keep_render_data_on_disk(self.model)
@@ -271,6 +325,8 @@ class LiberoScene:
             applied = v.apply(self, physical)
             values = v.space.as_dict(physical)
         self.steps = 0
+        self._clock.restart()  # the episode starts here, its variation applied (and settled), as stock's does
+        self._observe_now()
         return EpisodeStart(init_index=init_index, variation=variation, params=values, applied=applied)
 
     def _reset_robot(self) -> None:
@@ -314,10 +370,22 @@ class LiberoScene:
             env._pre_action(action, policy_step)
             sim.step()
             policy_step = False
+            if self._clock.update():
+                self._observe_now()
         env.timestep += 1
         env.cur_time += env.control_timestep
         env._post_process()
         self.steps += 1
+
+    def _observe_now(self) -> None:
+        """The policy's next observation is the data as it is now (robosuite's sampling instant)."""
+        if self._snapshot is not None:
+            mujoco.mj_copyData(self._snapshot, self.model, self.data)
+
+    @property
+    def _seen(self) -> mujoco.MjData:
+        """The data the policy's observation is taken from."""
+        return self.data if self._snapshot is None else self._snapshot
 
     def settle(self, steps: int) -> None:
         """Hold the arm still with the gripper open for `steps` control steps."""
@@ -328,8 +396,9 @@ class LiberoScene:
         return bool(self.env._check_success())
 
     def observe(self, *, privileged: bool = False) -> Observation:
-        """What a policy sees: the scene's cameras, proprioception, and object state if privileged."""
-        images = self.renderer.render(self.data) if self.renderer is not None else {}
+        """What a policy sees: the scene's cameras, proprioception, and object state if privileged, all at the
+        instant the scene observes (`observed_at`)."""
+        images = self.renderer.render(self._seen) if self.renderer is not None else {}
         if not privileged:
             return Observation(images=images, proprio=self.proprio())
         return Observation(
@@ -341,7 +410,7 @@ class LiberoScene:
         )
 
     def proprio(self) -> dict[str, np.ndarray]:
-        d, robot = self.data, self.robot
+        d, robot = self._seen, self.robot
         site = robot.eef_site_id
         grip = np.zeros(4)
         mujoco.mju_mat2Quat(grip, d.site_xmat[site])
@@ -355,14 +424,14 @@ class LiberoScene:
         }
 
     def object_poses(self) -> dict[str, dict[str, np.ndarray]]:
-        d = self.data
+        d = self._seen
         return {
             name: {"pos": d.xpos[body].copy(), "quat": d.xquat[body].copy(), "size": self._sizes[name]}
             for name, body in self.env.obj_body_id.items()
         }
 
     def site_poses(self) -> dict[str, dict[str, np.ndarray]]:
-        d, out = self.data, {}
+        d, out = self._seen, {}
         for name, site in self._sites.items():
             quat = np.zeros(4)
             mujoco.mju_mat2Quat(quat, d.site_xmat[site])
@@ -370,7 +439,7 @@ class LiberoScene:
         return out
 
     def fixture_joints(self) -> dict[str, float]:
-        return {name: float(self.data.qpos[adr]) for name, adr in self._fixture_joints.items()}
+        return {name: float(self._seen.qpos[adr]) for name, adr in self._fixture_joints.items()}
 
     def _index_privileged(self) -> None:
         """Ids and constant sizes behind the privileged observation, looked up once."""

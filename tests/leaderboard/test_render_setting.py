@@ -93,3 +93,5 @@ def test_every_policy_page_names_the_render_profile_its_run_drew_with(site, resu
         quads = render["box_quads"]
         assert f"{render['profile']} profile v{render['profile_version']}: anti-aliasing off" in row, page
         assert f"mirror reflections on, whole meshes, boxes of {quads}x{quads} quads" in row, page
+        assert render["observed_at"] == "robosuite"  # the test specs take the current profile
+        assert "observed when LIBERO observes (robosuite&#39;s sampling instant)" in row, page
