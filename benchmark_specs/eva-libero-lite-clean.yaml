@@ -2,8 +2,11 @@
 # bar the learned reference policy is held to. Init states 0-9 and 40-49 are
 # the ones its demonstrations never used (scripts/train_visuomotor.sh records
 # 10-39), so every episode here starts from a scene it has not seen.
+# Version 2 (2026-12-21): the stock profile's version 2, under which a clean
+# episode is stock LIBERO's frame for frame (observed at robosuite's instant,
+# boxes of 4x4 quads); version 1 observed one physics substep later.
 name: eva-libero-lite-clean
-version: 1
+version: 2
 seed: 20261214
 description: >
   LIBERO-Object, all 10 tasks, 20 init states each, clean scenes only.
@@ -11,7 +14,6 @@ description: >
 render:
   backend: egl
   antialias: false        # as eva-libero-lite and the demonstrations
-  profile_version: 1      # observed at the step's end, as its committed results were recorded
 
 suites:
   libero_object:

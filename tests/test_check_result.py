@@ -107,10 +107,10 @@ def test_the_trusted_specs_come_from_the_base_commit_not_the_pull_request(runs, 
 
 @pytest.mark.parametrize("result", ["eva-libero-lite-clean/visuomotor"])
 def test_a_committed_result_has_every_episode_replayed_and_is_judged_by_its_platform_class(result):
-    """Recorded on an Intel Xeon with AVX-512 before platform classes were recorded, so here it is another class:
-    outcomes are compared, not paths. Measured on an AMD EPYC without AVX-512 (2026-12-21): 199 of 200 outcomes
-    agree, one clean episode succeeds at step 88 here, its path 13 mm from the record's, so it is not accepted
-    here; on its own class every path must be identical."""
+    """Re-recorded on an AMD EPYC without AVX-512 (2026-12-21; version 1 was an Intel Xeon's): on its own class
+    every path must be identical, on another outcomes are compared, not paths (version 1 replayed on this AMD
+    machine with 199 of 200 outcomes agreeing: one clean episode succeeded at step 88 here, its path 13 mm from
+    the record's, so it was not accepted here)."""
     out = check(REPO / "leaderboard" / result)
     assert "200 of 200 episodes replayed from their actions" in out.stdout, out.stdout[-3000:] + out.stderr[-3000:]
     differs = [line for line in out.stdout.splitlines() if line.startswith("DIFFERS: ")]
