@@ -16,6 +16,9 @@
 # SUITE may name several suites: each gets its own demonstration and DAgger
 # folders (demos-SUITE, daggerN-SUITE) and one policy is trained on all of them.
 # An empty DAGGER_STEPS lets each DAgger episode run to its suite's step limit.
+# OBSERVED_AT (robosuite, the default, or step_end) is when within a step the
+# demonstrations observe (evabench.sim.scene.OBSERVATION_INSTANTS); folders
+# begun before 2026-12-21 observed at the step's end, and resume only so.
 #
 # On this 2-core CPU it takes hours; the README lists each stage's measured time.
 set -euo pipefail
@@ -36,12 +39,13 @@ EPOCHS=${EPOCHS:-20}
 DAGGER_EPOCHS=${DAGGER_EPOCHS:-10}
 NOISE=${NOISE:-0.1}
 PROFILE=${PROFILE:-}                 # a render profile: draw the demonstrations as the evaluation spec will
+OBSERVED_AT=${OBSERVED_AT:-robosuite}
 CHANNELS=${CHANNELS:-16}
 HIDDEN=${HIDDEN:-256}
 NAME=${NAME:-visuomotor}             # the submission folder the weights are copied into
 EVABENCH=.venv/bin/evabench
-drawing=()
-if [ -n "$PROFILE" ]; then drawing=(--profile "$PROFILE"); fi
+drawing=(--observed-at "$OBSERVED_AT")
+if [ -n "$PROFILE" ]; then drawing+=(--profile "$PROFILE"); fi
 
 read -r -a suites <<< "$SUITE"
 # One suite keeps the folder names the committed policies were trained from.

@@ -117,6 +117,21 @@ def test_another_plan_in_the_same_folder_is_refused(collected):
         demos.prepare(tiny_plan(seed=6, noise=0.2), folder)
 
 
+def test_a_folder_begun_before_the_observation_instant_resumes_only_at_the_steps_end(collected, tmp_path):
+    """A plan written before `observed_at` existed observed at the step's end: it reads back so and writes back
+    as it was; a plan observing at robosuite's instant (the default) is another plan for that folder."""
+    plan, folder, _ = collected
+    assert plan.observed_at == "robosuite" and plan.to_json()["observed_at"] == "robosuite"
+    old = {k: v for k, v in plan.to_json().items() if k != "observed_at"}
+    read = demos.plan_from_json(old)
+    assert read.observed_at == "step_end" and read.to_json() == old
+    before = tmp_path / "before"
+    demos.prepare(read, before)
+    demos.prepare(tiny_plan(observed_at="step_end"), before)  # the same plan: resumes
+    with pytest.raises(UserError, match=r"differs in: observed_at"):
+        demos.prepare(tiny_plan(), before)
+
+
 def test_a_render_profile_draws_the_demonstrations_as_an_evaluation_with_that_profile_would(collected, tmp_path):
     """`--profile fast` records what a scene drawn with the fast profile shows at the first step, not the default."""
     from evabench.sim.render import PROFILES
