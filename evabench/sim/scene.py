@@ -8,7 +8,7 @@ episode, `step(action)` advances it, `observe()` returns what the policy sees.
 
 What the policy sees is taken where stock LIBERO takes it (`observed_at`
 "robosuite"): robosuite samples its observables on a clock of its own, within
-the step's physics substeps (usually after the 24th of 25), while success is
+the step's physics substeps (after the 24th of 25), while success is
 judged on the state at the end of the step. `SampleClock` keeps that clock.
 
 Every reset goes through the same path (mj_resetData, a fresh controller, the
@@ -55,7 +55,8 @@ class SampleClock:
     in the current period of `period` seconds, or when forced; once the clock passes the period it wraps by
     modulo and a new period begins. A forced update also advances the clock: stock LIBERO forces one in
     `reset()` and one in `set_init_state()`, so its first period ends after the 23rd substep and it samples
-    after the 24th, not always (the modulo drifts in the last bits)."""
+    after the 24th, as it then does at every step (over 12,000 steps in tests/test_scene.py); keeping the
+    clock itself, rather than that number, keeps any wrap the float modulo shifts where robosuite has it."""
 
     def __init__(self, period: float, tick: float):
         self.period = period
@@ -237,7 +238,8 @@ class LiberoScene:
         self._fresh_robot: dict[str, dict[str, Any]] | None = None
         self._hand_body = self.model.body(self.robot.robot_model.eef_name).id
         self._substeps = int(round(self.env.control_timestep / self.env.model_timestep))
-        # Where the observation is taken mid-step, it is a copy of the data at that substep (0.05-0.07 ms).
+        # Where the observation is taken mid-step, it is a copy of the data at that substep: 0.05-0.07 ms a copy,
+        # about 16 MB more resident per scene (LIBERO-Object task 0, measured 2026-12-21).
         self.observed_at = observed_at
         self._clock = SampleClock(1.0 / self.env.control_freq, self.env.model_timestep)
         self._snapshot = mujoco.MjData(self.model) if observed_at == "robosuite" else None
