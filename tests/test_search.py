@@ -130,6 +130,12 @@ def test_optuna_samplers_give_the_same_candidates_for_the_same_seed_and_learn_fr
     a, b = run(7, 1), run(7, 2)
     assert np.array_equal(a, b)
     assert not np.array_equal(a, run(8, 1))
+    opt = make_optimizer(settings, 3, seed=7)
+    x = opt.ask()
+    for other in (x[::-1], x[:3], x + 1e-9):  # told other candidates than asked: refused, not misattributed
+        with pytest.raises(ValueError, match="candidates of the last ask"):
+            opt.tell(other, np.zeros(len(other)))
+    opt.tell(x, np.zeros(5))
     assert a.shape == (8, 5, 3) and (np.abs(a) <= 1).all()
     assert len({tuple(x) for x in a[-1]}) == 5  # one generation's candidates differ, though asked before any is told
     # after the random first generation, they come far closer than uniform samples do at the same budget
