@@ -59,6 +59,26 @@ def test_specs_without_arms_keep_their_hash():
             assert load_spec(REPO / "benchmark_specs" / f"{name}.yaml").hash == run["spec_hash"], result
 
 
+def test_the_optimizers_spec_gives_every_arm_the_same_budget_on_the_ablation_specs_tasks():
+    """eva-libero-ablations-optimizers: CMA-ES with a fixed step, random search, TPE and GP each search all 10
+    generations of 6 candidates a task (no early stopping) and re-run their 3 best, on eva-libero-ablations'
+    tasks, init states, variation and bounds, under the current fast profile."""
+    from evabench.harness.run import Campaign
+
+    spec = load_spec(REPO / "benchmark_specs" / "eva-libero-ablations-optimizers.yaml")
+    ablations = load_spec(REPO / "benchmark_specs" / "eva-libero-ablations.yaml")
+    assert (spec.suites, spec.variations, spec.seed) == (ablations.suites, ablations.variations, ablations.seed)
+    assert spec.protocol.optimized == ablations.protocol.optimized  # the method's search, as there
+    assert {a.name: a.optimized.optimizer for a in spec.protocol.ablation_arms} == {
+        "cma-fixed": "cma", "random-search": "random", "tpe": "tpe", "gp": "gp"}  # fmt: skip
+    assert all(not a.early_stopping.enabled for a in spec.protocol.ablation_arms)
+    assert (spec.render.profile, spec.render.profile_version, spec.render.observed_at) == ("fast", 2, "robosuite")
+    plan = Campaign(spec).plan()
+    arms = {row: plan.most[row].episodes for row in plan.most if row.startswith("optimized@")}
+    assert arms == {f"optimized@{a}": 3 * 6 * 10 for a in ("cma-fixed", "random-search", "tpe", "gp")}
+    assert all(plan.least[row].episodes == 3 * 6 * 10 for row in arms)  # none stops early
+
+
 def test_a_changed_arm_changes_the_spec_hash(tmp_path):
     base = load_spec(ARMS).hash
     other = write_variant(tmp_path, lambda raw: raw["protocol"]["ablations"]["arms"]["fixed-large"].update(sigma0=0.5))
