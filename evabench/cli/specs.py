@@ -67,9 +67,12 @@ def cmd_validate(args: argparse.Namespace) -> int:
                 print(f"error: {clip(line, MAX_ERROR_LINE)}", file=sys.stderr)
             continue
         n_tasks = sum(len(s.tasks) for s in spec.suites)
+        render = spec.render
+        seen = "observed when LIBERO observes" if render.observed_at == "robosuite" else "observed at step end"
         print(
             f"ok: {path}: {spec.name} v{spec.version}, {len(spec.suites)} suite(s), {n_tasks} task(s), "
-            f"variations {', '.join(spec.variations) or 'none (clean only)'}, hash {spec.hash[:12]}"
+            f"variations {', '.join(spec.variations) or 'none (clean only)'}, "
+            f"{render.profile} profile v{render.profile_version} ({seen}), hash {spec.hash[:12]}"
         )
     return 2 if failed else 0
 
