@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import io
 import json
+import subprocess
+import sys
 
 import h5py
 import numpy as np
@@ -254,3 +256,18 @@ def test_an_episode_that_kills_every_worker_stops_the_collection_by_name(tmp_pat
     plan = tiny_plan(inits=(3,), cameras=(), learner=str(dying_learner(tmp_path, "KillingPolicy", "{}")))
     with pytest.raises(UserError, match=f"{demos.episode_name(1, 3)}: its worker process died 2 times"):
         demos.collect(plan, tmp_path / "out", workers=2)
+
+
+@pytest.mark.slow
+def test_worker_processes_close_their_scenes_and_exit_without_a_traceback(tmp_path):
+    """`evabench demos --workers 2` with cameras: each worker closes its scenes' GL contexts before it exits
+    (they used to be left to the interpreter's exit, where every renderer printed an EGLError traceback)."""
+    out = tmp_path / "demos"
+    done = subprocess.run(
+        [sys.executable, "-m", "evabench.cli", "demos", "--suite", "libero_object", "--tasks", "0",
+         "--inits", "10-11", "--max-steps", "3", "--size", "32", "--workers", "2", "--out", str(out)],
+        cwd=REPO, capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "Traceback" not in done.stderr and "Exception ignored" not in done.stderr, done.stderr[-3000:]
+    assert len(list((out / demos.EPISODES_DIR).iterdir())) == 2

@@ -351,11 +351,16 @@ _COLLECTOR: Collector | None = None
 
 
 def _init_worker(plan_json: str) -> None:
+    from multiprocessing.util import Finalize
+
     from evabench.harness.executors.local import _exit_with_parent
 
     _exit_with_parent()
     global _COLLECTOR
     _COLLECTOR = Collector(plan_from_json(json.loads(plan_json)))
+    # Its scenes' GL contexts are closed while the worker can still reach its EGL display: left to the
+    # interpreter's exit, each renderer's __del__ printed an EGLError traceback.
+    Finalize(_COLLECTOR, _COLLECTOR.close, exitpriority=10)
 
 
 def _collect(job: DemoJob, folder: str) -> dict[str, Any]:
