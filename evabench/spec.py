@@ -36,6 +36,16 @@ class ParamBound:
     unit: str
 
 
+#: How a reader is told when the observation is taken (render.observed_at).
+OBSERVED_AT_WORDS = {"robosuite": "observed when LIBERO observes", "step_end": "observed at step end"}
+
+
+def _profile_named(raw: Mapping[str, Any]) -> tuple[str, int]:
+    """The profile a render section names (stock unless named) and its version (the current unless named)."""
+    name = raw.get("profile", "stock")
+    return name, raw.get("profile_version", PROFILES[name].version)
+
+
 @dataclass(frozen=True)
 class RenderSettings:
     """How the spec's cameras draw and when the policy's observation is taken: a named, versioned render
@@ -60,8 +70,7 @@ class RenderSettings:
     def resolve(cls, raw: Mapping[str, Any]) -> RenderSettings:
         """The profile's knobs (stock unless named; its current version unless named), then those the spec
         writes itself. A version the profile never had is the spec builder's to report (`known_version`)."""
-        name = raw.get("profile", "stock")
-        version = raw.get("profile_version", PROFILES[name].version)
+        name, version = _profile_named(raw)
         profile = PROFILE_VERSIONS.get((name, version), PROFILES[name])
         written = {k: v for k, v in raw.items() if k not in ("profile", "profile_version")}
         knobs = {**dataclasses.asdict(profile.drawing), "observed_at": profile.observed_at, **written}
@@ -71,8 +80,7 @@ class RenderSettings:
     @staticmethod
     def known_version(raw: Mapping[str, Any]) -> str | None:
         """Why `raw`'s profile version cannot be used, or None when it can."""
-        name = raw.get("profile", "stock")
-        version = raw.get("profile_version", PROFILES[name].version)
+        name, version = _profile_named(raw)
         if (name, version) in PROFILE_VERSIONS:
             return None
         versions = sorted(v for n, v in PROFILE_VERSIONS if n == name)
@@ -119,7 +127,7 @@ class RenderSettings:
             "reflections": lambda on: "mirror reflections" if on else "no mirror reflections",
             "mesh_cell_mm": lambda mm: f"meshes clustered at {mm:g} mm" if mm else "whole meshes",
             "box_quads": lambda n: f"boxes of {n}x{n} quads",
-            "observed_at": lambda at: "observed when LIBERO observes" if at == "robosuite" else "observed at step end",
+            "observed_at": OBSERVED_AT_WORDS.__getitem__,
         }
         text = f"{name} with {', '.join(words[k](v) for k, v in changed.items())}"
         return text if self.stock else f"{text}; clean images differ from stock LIBERO's"

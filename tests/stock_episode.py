@@ -15,6 +15,8 @@ is current. tests/test_fidelity.py compares the two files.
 from __future__ import annotations
 
 import argparse
+import contextlib
+from collections.abc import Iterator, Mapping
 
 import numpy as np
 
@@ -82,33 +84,48 @@ def _step(images, proprio, succeeded, objects) -> dict[str, np.ndarray]:
     return step
 
 
-def stock_episode(suite: str, task: int, init: int, recorded: str, out: str) -> None:
+@contextlib.contextmanager
+def stock_env(bddl_file: str, fixtures: Mapping[str, tuple[np.ndarray, np.ndarray]]) -> Iterator:
+    """Stock LIBERO's `OffScreenRenderEnv` as its evaluation scripts build it, seeded and reset, with the fixtures
+    (name: position, quaternion) placed where evabench places them; closed after."""
     from libero.libero.envs import OffScreenRenderEnv
 
-    from evabench.sim import suites
-
-    ours = np.load(recorded)
-    info = suites.task_info(suite, task)
-    env = OffScreenRenderEnv(bddl_file_name=info.bddl_file, camera_heights=SIZE, camera_widths=SIZE)
+    env = OffScreenRenderEnv(bddl_file_name=bddl_file, camera_heights=SIZE, camera_widths=SIZE)
     try:
         env.seed(0)
         env.reset()
         inner = env.env
-        for name, pos, quat in zip(ours["fixture_names"], ours["fixture_pos"], ours["fixture_quat"], strict=True):
-            body = inner.obj_body_id[str(name)]
+        for name, (pos, quat) in fixtures.items():
+            body = inner.obj_body_id[name]
             inner.sim.model.body_pos[body] = pos
             inner.sim.model.body_quat[body] = quat
+        yield env
+    finally:
+        env.close()
+
+
+def stock_images(obs: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """robosuite's camera observations by evabench's camera names, upright (robosuite's are upside down)."""
+    return {name: np.flipud(obs[theirs]) for name, theirs in CAMERAS.items()}
+
+
+def stock_episode(suite: str, task: int, init: int, recorded: str, out: str) -> None:
+    from evabench.sim import suites
+
+    ours = np.load(recorded)
+    names = [str(name) for name in ours["fixture_names"]]
+    fixtures = dict(zip(names, zip(ours["fixture_pos"], ours["fixture_quat"], strict=True), strict=True))
+    with stock_env(suites.task_info(suite, task).bddl_file, fixtures) as env:
         env.set_init_state(suites.init_states(suite, task)[init])
         objects = [key[len("object_") :] for key in ours.files if key.startswith("object_")]
         steps = []
         for action in ours["actions"]:
             obs, _, done, _ = env.step(action)
-            images = {name: np.flipud(obs[theirs]) for name, theirs in CAMERAS.items()}  # robosuite's are upside down
             proprio = {name: obs[theirs] for name, theirs in PROPRIO.items()}
-            steps.append(_step(images, proprio, done, {n: obs[f"{n}_pos"] for n in objects if f"{n}_pos" in obs}))
+            steps.append(
+                _step(stock_images(obs), proprio, done, {n: obs[f"{n}_pos"] for n in objects if f"{n}_pos" in obs})
+            )
         _save(out, steps)
-    finally:
-        env.close()
 
 
 def main() -> None:

@@ -23,29 +23,15 @@ from evabench.sim.render import Camera, Drawing
 from evabench.sim.scene import LiberoScene
 from evabench.spec import RenderSettings
 from tests.helpers import REPO
+from tests.stock_episode import CAMERAS, SIZE, stock_env, stock_images
 
-SIZE = 128
 SUITES = ("libero_spatial", "libero_object", "libero_goal", "libero_10")
-CAMERAS = {"agentview": "agentview_image", "wrist": "robot0_eye_in_hand_image"}
 
 
 def stock_frames(scene: LiberoScene, init: int) -> dict[str, np.ndarray]:
     """Stock LIBERO's camera images at `scene`'s fixture layout and official init state `init`, upright."""
-    from libero.libero.envs import OffScreenRenderEnv
-
-    env = OffScreenRenderEnv(bddl_file_name=scene.task.bddl_file, camera_heights=SIZE, camera_widths=SIZE)
-    try:
-        env.seed(0)
-        env.reset()
-        inner = env.env
-        for name, (pos, quat) in scene.fixture_poses.items():
-            body = inner.obj_body_id[name]
-            inner.sim.model.body_pos[body] = pos
-            inner.sim.model.body_quat[body] = quat
-        obs = env.set_init_state(scene.init_states[init])
-        return {ours: np.flipud(obs[theirs]) for ours, theirs in CAMERAS.items()}
-    finally:
-        env.close()
+    with stock_env(scene.task.bddl_file, scene.fixture_poses) as env:
+        return stock_images(env.set_init_state(scene.init_states[init]))
 
 
 def difference(ours: np.ndarray, theirs: np.ndarray) -> tuple[float, float]:

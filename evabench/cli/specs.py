@@ -55,7 +55,7 @@ def register(sub) -> None:
 
 
 def cmd_validate(args: argparse.Namespace) -> int:
-    from evabench.spec import load_spec
+    from evabench.spec import OBSERVED_AT_WORDS, load_spec
 
     failed = 0
     for path in args.specs:
@@ -68,11 +68,11 @@ def cmd_validate(args: argparse.Namespace) -> int:
             continue
         n_tasks = sum(len(s.tasks) for s in spec.suites)
         render = spec.render
-        seen = "observed when LIBERO observes" if render.observed_at == "robosuite" else "observed at step end"
         print(
             f"ok: {path}: {spec.name} v{spec.version}, {len(spec.suites)} suite(s), {n_tasks} task(s), "
             f"variations {', '.join(spec.variations) or 'none (clean only)'}, "
-            f"{render.profile} profile v{render.profile_version} ({seen}), hash {spec.hash[:12]}"
+            f"{render.profile} profile v{render.profile_version} ({OBSERVED_AT_WORDS[render.observed_at]}), "
+            f"hash {spec.hash[:12]}"
         )
     return 2 if failed else 0
 

@@ -168,12 +168,16 @@ class OptunaSearch:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
             self.asked = [self.study.ask(self.space) for _ in range(self.popsize)]
+        return self._candidates()
+
+    def _candidates(self) -> np.ndarray:
+        """The asked trials' parameters, one row each."""
         return np.array([[trial.params[f"z{i}"] for i in range(self.dim)] for trial in self.asked])
 
     def tell(self, x: np.ndarray, fitness: np.ndarray) -> None:
         """The fitness of the candidates the last `ask` gave, in its order: Optuna's trials carry their own
         parameters, so candidates other than those asked are refused rather than credited to the wrong trial."""
-        asked = np.array([[trial.params[f"z{i}"] for i in range(self.dim)] for trial in self.asked])
+        asked = self._candidates()
         if np.shape(x) != asked.shape or not np.array_equal(np.asarray(x, dtype=float), asked):
             raise ValueError("tell() takes the candidates of the last ask(), in the order it gave them")
         for trial, value in zip(self.asked, fitness, strict=True):

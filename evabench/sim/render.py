@@ -26,7 +26,7 @@ import subprocess
 import sys
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Protocol
 
 import mujoco
@@ -72,8 +72,6 @@ class RenderProfile:
     observed_at: str = "robosuite"
 
 
-_FAST = Drawing(antialias=False, reflections=False, mesh_cell_mm=3.0, box_quads=4)
-
 #: The render profiles a spec can name, each at its current version. `fast`'s image change against `stock` is
 #: measured by `python -m bench --only profiles` (bench/README.md).
 PROFILES = {
@@ -83,7 +81,7 @@ PROFILES = {
     "fast": RenderProfile(
         "fast",
         2,
-        _FAST,
+        Drawing(antialias=False, reflections=False, mesh_cell_mm=3.0, box_quads=4),
         "no anti-aliasing, no mirror reflections, meshes clustered at 3 mm, boxes of 4x4 quads (for CPU work)",
     ),
 }
@@ -102,13 +100,7 @@ PROFILE_VERSIONS = {
             "LIBERO's own image (4x multisampling), within a level of it on average",
             "step_end",
         ),
-        RenderProfile(
-            "fast",
-            1,
-            _FAST,
-            "no anti-aliasing, no mirror reflections, meshes clustered at 3 mm, boxes of 4x4 quads (for CPU work)",
-            "step_end",
-        ),
+        replace(PROFILES["fast"], version=1, observed_at="step_end"),
     )
 }
 
