@@ -16,6 +16,8 @@ its load, the GL renderer and the date, so a table can be read against its condi
   digests   what a record's digests cost per step (the simulator state's, and the observation's with both
             cameras) against a step + observe, and a replay step (physics, success check and state digest,
             no rendering) against a recorded one, stock and fast profile
+  pins      version 3's pinned numerics and CPU-made sRGB mipmaps against version 2: a scene's build, a
+            2-camera frame and a visuomotor act, each side in processes of its own, taken in turn
 """
 
 from __future__ import annotations
@@ -40,7 +42,7 @@ import evabench  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
 from evabench.sim.render import PROFILES, STOCK_DRAWING, Camera, Drawing
 
 REPO = Path(__file__).resolve().parents[1]
-SECTIONS = ("step", "reset", "render", "profiles", "batch", "memory", "workers", "digests")
+SECTIONS = ("step", "reset", "render", "profiles", "batch", "memory", "workers", "digests", "pins")
 SUITE, TASK = "libero_object", 0
 SIZE = 128
 
@@ -507,6 +509,67 @@ def bench_digests(repeats: int) -> None:
     print("\ndigests: a record's per-step digests, and a replay step (no rendering) against a recorded step")
     for drawing, name in ((STOCK_DRAWING, "stock profile"), (PROFILES["fast"].drawing, "fast profile")):
         digest_rows(drawing, name, repeats)
+
+
+# -- pins ----------------------------------------------------------------------------------------------
+
+PINS_PROBE = r"""
+import json, statistics, sys, time
+from pathlib import Path
+import evabench
+from evabench import numerics
+version, repeats, submission = int(sys.argv[1]), int(sys.argv[2]), Path(sys.argv[3])
+if version >= 3:
+    numerics.pin(may_restart=False)
+from evabench.sim.render import PROFILE_VERSIONS, Camera
+from evabench.sim.scene import LiberoScene
+from evabench.submission import load_submission
+from evabench.policy import task_context
+policy = load_submission(submission).load_policy().policy
+if version >= 3:
+    numerics.pin_torch()
+began = time.perf_counter()
+scene = LiberoScene("libero_object", 0, cameras=policy.interface.cameras,
+                    drawing=PROFILE_VERSIONS[("stock", version)].drawing)
+build = time.perf_counter() - began
+scene.reset(0)
+policy.reset(task_context("libero_object", 0, seed=0))
+frames, acts = [], []
+for i in range(repeats):
+    began = time.perf_counter(); seen = scene.observe(); frames.append(time.perf_counter() - began)
+    began = time.perf_counter(); action = policy.act(seen); acts.append(time.perf_counter() - began)
+    scene.step(action)
+print(json.dumps({"build": build, "frame": statistics.median(frames), "act": statistics.median(acts),
+                  "pinned": numerics.pinned()}))
+"""
+
+
+def bench_pins(repeats: int) -> None:
+    clean = {k: v for k, v in os.environ.items() if k not in numerics_pins()}
+
+    def probe(version: int) -> dict:
+        env = {**clean, **(numerics_pins() if version >= 3 else {})}
+        args = [sys.executable, "-c", PINS_PROBE, str(version), str(repeats), str(REPO / "submissions" / "visuomotor")]
+        out = subprocess.run(args, capture_output=True, text=True, env=env, cwd=REPO, timeout=1800, check=True)
+        return json.loads(out.stdout.strip().splitlines()[-1])
+
+    rounds = max(2, repeats // 10)
+    pairs = [(probe(3), probe(2)) for _ in range(rounds)]
+    assert all(three["pinned"] and not two["pinned"] for three, two in pairs)
+    print(f"\npinned numerics (stock profile v3) against v2, LIBERO-Object task 0 with the visuomotor policy's cameras;"
+          f" {rounds} processes a side, in turn")  # fmt: skip
+    for key, label in (("build", "a scene's build (v3: sRGB mipmaps on the CPU)"), ("frame", "a 2-camera frame"),
+                       ("act", "a visuomotor act (v3: one torch thread, no oneDNN)")):  # fmt: skip
+        three = statistics.median(p[key] for p, _ in pairs)
+        two = statistics.median(q[key] for _, q in pairs)
+        row(f"{label}, v2", two)
+        row(f"{label}, v3 pinned", three, two, "of v2")
+
+
+def numerics_pins() -> dict[str, str]:
+    from evabench.numerics import PINS
+
+    return PINS
 
 
 def main() -> None:

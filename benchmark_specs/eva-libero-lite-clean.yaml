@@ -14,6 +14,7 @@ description: >
 render:
   backend: egl
   antialias: false        # as eva-libero-lite and the demonstrations
+  profile_version: 2      # the version its committed result was recorded under
 
 suites:
   libero_object:

@@ -9,8 +9,11 @@
 # handed its observation when stock LIBERO takes it (robosuite's sampling
 # instant, a physics substep before the step's end) and boxes are drawn as
 # MuJoCo draws them, so a clean episode is LIBERO's own, frame for frame.
+# Version 4 (2026-12-22): the render profile's version 3: sRGB texture mipmaps
+# computed on the CPU and the libraries' numerics pinned, so that the run gives
+# the same bits on any x86-64-v3 CPU (docs/reproducibility.md).
 name: eva-libero-v1
-version: 3
+version: 4
 seed: 20261214
 description: >
   The standard evabench protocol: Clean, Random and Best failure rates for

@@ -74,6 +74,7 @@ class RenderSettings:
         profile = PROFILE_VERSIONS.get((name, version), PROFILES[name])
         written = {k: v for k, v in raw.items() if k not in ("profile", "profile_version")}
         knobs = {**dataclasses.asdict(profile.drawing), "observed_at": profile.observed_at, **written}
+        del knobs["exact_mipmaps"]  # the profile's version sets it, never a spec
         knobs["mesh_cell_mm"] = float(knobs["mesh_cell_mm"])  # 3 and 3.0 are one spec, with one hash
         return cls(profile=profile.name, profile_version=profile.version, **knobs)
 
@@ -88,7 +89,13 @@ class RenderSettings:
 
     @property
     def drawing(self) -> Drawing:
-        return Drawing(self.antialias, self.reflections, self.mesh_cell_mm, self.box_quads)
+        exact = PROFILE_VERSIONS[(self.profile, self.profile_version)].drawing.exact_mipmaps
+        return Drawing(self.antialias, self.reflections, self.mesh_cell_mm, self.box_quads, exact)
+
+    @property
+    def pinned(self) -> bool:
+        """Whether the profile's version pins the numerics of every process of a run (evabench.numerics)."""
+        return PROFILE_VERSIONS[(self.profile, self.profile_version)].pinned
 
     @property
     def stock(self) -> bool:

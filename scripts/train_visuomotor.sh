@@ -39,6 +39,7 @@ EPOCHS=${EPOCHS:-20}
 DAGGER_EPOCHS=${DAGGER_EPOCHS:-10}
 NOISE=${NOISE:-0.1}
 PROFILE=${PROFILE:-}                 # a render profile: draw the demonstrations as the evaluation spec will
+PROFILE_VERSION=${PROFILE_VERSION:-} # its version (default: the current one); folders begun before 2026-12-22 drew as 2
 OBSERVED_AT=${OBSERVED_AT:-robosuite}
 CHANNELS=${CHANNELS:-16}
 HIDDEN=${HIDDEN:-256}
@@ -46,6 +47,7 @@ NAME=${NAME:-visuomotor}             # the submission folder the weights are cop
 EVABENCH=.venv/bin/evabench
 drawing=(--observed-at "$OBSERVED_AT")
 if [ -n "$PROFILE" ]; then drawing+=(--profile "$PROFILE"); fi
+if [ -n "$PROFILE_VERSION" ]; then drawing+=(--profile-version "$PROFILE_VERSION"); fi
 
 read -r -a suites <<< "$SUITE"
 # One suite keeps the folder names the committed policies were trained from.

@@ -134,6 +134,25 @@ def test_a_folder_begun_before_the_observation_instant_resumes_only_at_the_steps
         demos.prepare(tiny_plan(), before)
 
 
+def test_a_plan_names_its_profile_s_version_and_one_written_before_draws_as_version_2(tmp_path):
+    """A profile's version decides its drawing (version 3 computes sRGB mipmaps on the CPU): a plan records the
+    version it draws with, a plan written before versions were recorded draws as version 2 did, and a folder
+    begun under one version refuses to resume under another."""
+    from evabench.sim.render import PROFILE_VERSIONS
+
+    plan = tiny_plan(profile="fast", profile_version=3)
+    assert plan.to_json()["profile_version"] == 3 and plan.drawing == PROFILE_VERSIONS[("fast", 3)].drawing
+    assert plan.drawing.exact_mipmaps and plan.pinned
+    old = {k: v for k, v in plan.to_json().items() if k != "profile_version"}
+    read = demos.plan_from_json(old)
+    assert read.drawing == PROFILE_VERSIONS[("fast", 2)].drawing and not read.pinned and read.to_json() == old
+    folder = tmp_path / "begun"
+    demos.prepare(read, folder)
+    demos.prepare(tiny_plan(profile="fast", profile_version=2), folder)  # version 2 named: the same plan
+    with pytest.raises(UserError, match=r"differs in: profile_version"):
+        demos.prepare(plan, folder)
+
+
 def test_a_render_profile_draws_the_demonstrations_as_an_evaluation_with_that_profile_would(collected, tmp_path):
     """`--profile fast` records what a scene drawn with the fast profile shows at the first step, not the default."""
     from evabench.sim.render import PROFILES

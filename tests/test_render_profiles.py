@@ -50,7 +50,8 @@ def test_a_spec_names_a_profile_and_may_change_its_knobs(spec_writer):
     stock = with_render(spec_writer, {})
     assert stock.render.drawing == STOCK_DRAWING and stock.render.stock
     assert stock.render.observed_at == "robosuite"
-    assert stock.render.describe().startswith("stock profile v2: LIBERO's own observation")
+    assert stock.render.describe().startswith("stock profile v3: LIBERO's own observation")
+    assert stock.render.pinned and stock.render.drawing.exact_mipmaps
 
 
 def test_a_spec_may_name_an_earlier_profile_version_and_gets_what_it_drew(spec_writer):
@@ -59,12 +60,18 @@ def test_a_spec_may_name_an_earlier_profile_version_and_gets_what_it_drew(spec_w
     assert old.render.stock and not old.render.overrides
     assert old.render.describe().startswith("stock profile v1: LIBERO's own image")
     fast = with_render(spec_writer, {"profile": "fast", "profile_version": 1})
-    assert fast.render.drawing == PROFILES["fast"].drawing and fast.render.observed_at == "step_end"
+    assert fast.render.drawing == dataclasses.replace(PROFILES["fast"].drawing, exact_mipmaps=False)
+    assert fast.render.observed_at == "step_end" and not fast.render.pinned
+    second = with_render(spec_writer, {"profile_version": 2})
+    assert second.render.observed_at == "robosuite" and second.render.box_quads == 4
+    assert not second.render.drawing.exact_mipmaps and not second.render.pinned
+    assert second.render.describe().startswith("stock profile v2: LIBERO's own observation: its image bit for bit")
+    assert second.hash != with_render(spec_writer, {}).hash
     moved = with_render(spec_writer, {"profile": "fast", "observed_at": "step_end"})
     assert moved.render.overrides == {"observed_at": "step_end"}
     assert "observed at step end" in moved.render.describe()
-    for render, why in (({"profile_version": 3}, "the stock profile has versions 1, 2 (got 3)"),
-                        ({"profile": "fast", "profile_version": 7}, "the fast profile has versions 1, 2 (got 7)"),
+    for render, why in (({"profile_version": 4}, "the stock profile has versions 1, 2, 3 (got 4)"),
+                        ({"profile": "fast", "profile_version": 7}, "the fast profile has versions 1, 2, 3 (got 7)"),
                         ({"observed_at": "midway"}, "render.observed_at")):  # fmt: skip
         path = spec_writer(lambda raw, render=render: raw.__setitem__("render", render))
         with pytest.raises(SpecError) as failed:
@@ -84,8 +91,9 @@ def test_specs_of_version_1_keep_the_hash_they_had(spec_writer):
     )
     assert named.hash == plain.hash
     fast = with_render(spec_writer, {"profile": "fast", "profile_version": 1}).to_dict()["render"]
-    assert fast == {"backend": "egl", "profile": "fast", "profile_version": 1,
-                    **dataclasses.asdict(PROFILES["fast"].drawing)}  # fmt: skip
+    drawing = dataclasses.asdict(PROFILES["fast"].drawing)
+    del drawing["exact_mipmaps"]  # a profile version's, never a spec's: not in the hash
+    assert fast == {"backend": "egl", "profile": "fast", "profile_version": 1, **drawing}
     current = with_render(spec_writer, {"backend": "egl", "antialias": False})
     assert current.hash != plain.hash and current.to_dict()["render"]["observed_at"] == "robosuite"
 

@@ -194,7 +194,8 @@ def test_cli_validate_exit_codes(spec_writer):
     assert ok.returncode == 0, ok.stderr
     assert ok.stdout.count("ok: ") == 3
     lines = ok.stdout.splitlines()
-    assert "stock profile v2 (observed when LIBERO observes)" in lines[0]  # each says how it draws and observes
+    # each says how it draws, observes and computes
+    assert "stock profile v3 (observed when LIBERO observes; numerics pinned to x86-64-v3)" in lines[0]
     assert "stock profile v1 (observed at step end)" in lines[2]
     failed = subprocess.run([*cmd, str(bad)], capture_output=True, text=True)
     assert failed.returncode == 2

@@ -243,7 +243,8 @@ def test_a_run_records_its_platform_class_and_verify_names_how_another_differs(f
     here = platform_class()
     recorded = summary["provenance"]["machine"]["class"]
     assert recorded["cpu"] == here["cpu"] and recorded["cpu"]["vendor"] and recorded["openblas"] == here["openblas"]
-    assert set(recorded) == {"cpu", "pins", "openblas", "torch", "gpu"}
+    assert set(recorded) - {"late"} == {"cpu", "pins", "openblas", "numpy", "torch", "gpu"}
+    assert recorded["numpy"] == here["numpy"] and "X86_V3" in recorded["numpy"]
 
     summary["provenance"]["machine"]["cpu"] = "Some Intel CPU [avx2 fma avx512f]"
     summary["provenance"]["machine"]["class"] = dict(

@@ -40,7 +40,7 @@ from evabench.harness import records as rec
 from evabench.harness.resume import other_cpus
 from evabench.harness.run import PLAN_TOLERANCE
 from evabench.harness.work import all_died_with_their_workers
-from evabench.numerics import class_differences, cpu_model, platform_class
+from evabench.numerics import class_differences, numbers_class, platform_class
 from evabench.seeding import derive_rng
 
 STOCHASTIC_AGREEMENT = 0.8
@@ -191,13 +191,14 @@ def version_warnings(summary) -> list[str]:
             out.append(f"GL {key}: recorded '{listed}', now '{now}' (images may differ bit for bit)")
     recorded_cpu = other_cpu(summary)
     if recorded_cpu:
-        here = platform_class()
-        why = "; ".join(dict.fromkeys(d for s in _recorded(summary) if s.get("machine", {}).get("cpu") != cpu_model()
+        here, mine = platform_class(), here_class()
+        why = "; ".join(dict.fromkeys(d for s in _recorded(summary) if numbers_class(s) != mine
                                       for d in class_differences(s.get("machine", {}).get("class"), here)))  # fmt: skip
         out.append(
-            f"CPU: recorded on '{recorded_cpu}', verifying on '{cpu_model()}' (another platform class: {why}; "
+            f"CPU: recorded on '{recorded_cpu}', verifying on '{mine}' (another platform class: {why}; "
             "OpenBLAS, llvmpipe and torch pick other kernels there, so the last digits differ, physics included, "
-            "and only outcomes are compared)"
+            "and only outcomes are compared; a spec whose render profile pins the numerics (version 3 on) gives "
+            "the same bits on any x86-64-v3 CPU)"
         )
     if any(s.get("unrecorded") for s in summary["provenance"].get("sessions", [])):
         out.append("the run was resumed from episodes whose machine nobody recorded (made before sessions.jsonl)")
@@ -212,9 +213,19 @@ def _recorded(summary) -> list[dict]:
 
 
 def other_cpu(summary) -> str | None:
-    """The CPU models the summary's episodes were recorded on that are not this machine's ("A' and 'B" where a
-    resumed run was recorded on two), or None where every one is known to be this machine's."""
-    return "' and '".join(other_cpus(_recorded(summary), cpu_model())) or None
+    """The numbers classes the summary's episodes were recorded in that are not this machine's ("A' and 'B"
+    where a resumed run was recorded in two), or None where every one is this machine's: a CPU model, or for a
+    run whose render profile pins the numerics, any x86-64-v3 CPU with the same pinned libraries
+    (numerics.numbers_class)."""
+    return "' and '".join(other_cpus(_recorded(summary), here_class())) or None
+
+
+def here_class() -> str | None:
+    """This process's numbers class, as a session recorded here would have it."""
+    from evabench.harness.summary import machine
+    from evabench.sim.render import gl_strings
+
+    return numbers_class({"machine": machine(), "gl": gl_strings()})
 
 
 def sample(records: list[dict[str, Any]], n: int, seed: int) -> list[dict[str, Any]]:

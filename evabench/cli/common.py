@@ -1,5 +1,5 @@
-"""What every command shares: one error line for a user's mistake, and the spec's render backend chosen before
-MuJoCo loads."""
+"""What every command shares: one error line for a user's mistake, and the spec's render backend and numerics
+chosen before MuJoCo loads."""
 
 from __future__ import annotations
 
@@ -13,18 +13,63 @@ MAX_ERROR_LINE = 1000
 
 
 def use_backend_of(spec_path: Path) -> None:
-    """Render with the spec's backend: set MUJOCO_GL from it, or refuse a different one the user set.
+    """Render with the spec's backend: set MUJOCO_GL from it, or refuse a different one the user set; and where
+    the spec's render profile pins the numerics, pin them (evabench.numerics.pin), this command starting itself
+    again if numpy chose its kernels already.
 
     Runs before anything imports MuJoCo, which reads MUJOCO_GL once.
     """
-    import os
-
-    import evabench
     from evabench.validation import load_yaml
 
     raw = load_yaml(spec_path)
     render = raw.get("render") if isinstance(raw, dict) else None
-    wanted = render.get("backend", "egl") if isinstance(render, dict) else "egl"
+    render = render if isinstance(render, dict) else {}
+    _use_backend(spec_path, render.get("backend", "egl"))
+    pin_if(profile_pinned(render))
+
+
+def profile_pinned(render: dict) -> bool:
+    """Whether a spec's render section names a profile version that pins the numerics (a bad one does not:
+    the spec's own checks report it)."""
+    from evabench.sim.render import PROFILE_VERSIONS, PROFILES
+
+    name = render.get("profile", "stock")
+    if name not in PROFILES:
+        return False
+    profile = PROFILE_VERSIONS.get((name, render.get("profile_version", PROFILES[name].version)))
+    return bool(profile and profile.pinned)
+
+
+def pin_if(wanted: bool) -> None:
+    """Pin this process's numerics where `wanted` (the evabench command may start itself again to do so)."""
+    if wanted:
+        from evabench import numerics
+
+        numerics.pin()
+
+
+def pin_as_recorded(folder: Path) -> None:
+    """Pin this process's numerics where the run or result in `folder` was recorded under a pinned profile
+    (its summary's render settings, else its manifest's spec), before verify or replay computes anything."""
+    import json
+
+    for name, path in (("summary.json", ("provenance", "render")), ("run.json", ("spec", "render"))):
+        try:
+            section = json.loads((folder / name).read_text())
+            for key in path:
+                section = section[key]
+        except (OSError, ValueError, KeyError, TypeError):
+            continue
+        if isinstance(section, dict):
+            pin_if(profile_pinned(section))
+            return
+
+
+def _use_backend(spec_path: Path, wanted: str) -> None:
+    import os
+
+    import evabench
+
     active = os.environ.get("MUJOCO_GL", "")
     if active == wanted:
         return

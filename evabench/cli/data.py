@@ -6,11 +6,12 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
+from evabench.cli.common import pin_if
 from evabench.data.adversarial import OVERSAMPLE, adversarial_plan
 from evabench.data.demos import DemoPlan, collect, collect_plan, parse_cameras, parse_range, prepare, summarize
 from evabench.errors import UserError
 from evabench.policies.visuomotor.train import TrainConfig, file_digest, train
-from evabench.sim.render import PROFILES, Camera
+from evabench.sim.render import PROFILE_VERSIONS, PROFILES, Camera
 from evabench.sim.scene import OBSERVATION_INSTANTS
 
 
@@ -37,6 +38,8 @@ def register_demos(subparsers) -> None:
     p.add_argument("--antialias", action="store_true", help="multisampled rendering (match the evaluation spec)")
     p.add_argument("--profile", choices=sorted(PROFILES),
                    help="draw with this render profile (match the evaluation spec's render.profile)")  # fmt: skip
+    p.add_argument("--profile-version", type=int,
+                   help="its version (default: the current one; a folder begun under another needs that)")  # fmt: skip
     p.add_argument("--observed-at", choices=OBSERVATION_INSTANTS, default="robosuite",
                    help="when within a step the observation is taken (default: where LIBERO takes it)")  # fmt: skip
     p.add_argument("--seed", type=int, default=0)
@@ -66,6 +69,9 @@ def cmd_demos(args) -> int:
         raise UserError("--size must be at least 8, --workers at least 1, --noise >= 0, --beta in [0, 1]")
     if args.profile and args.antialias:
         raise UserError("--antialias: a render profile sets anti-aliasing itself; give --profile alone")
+    if args.profile_version is not None and (args.profile, args.profile_version) not in PROFILE_VERSIONS:
+        known = sorted(v for n, v in PROFILE_VERSIONS if n == args.profile)
+        raise UserError(f"--profile-version: the {args.profile or '(no)'} profile has versions {known or 'none'}")
     learner_sha: tuple[tuple[str, str], ...] = ()
     if args.learner:
         from evabench.submission import load_submission
@@ -80,6 +86,7 @@ def cmd_demos(args) -> int:
         wait_steps=args.wait_steps,
         antialias=args.antialias,
         profile=args.profile,
+        profile_version=(args.profile_version or PROFILES[args.profile].version) if args.profile else None,
         observed_at=args.observed_at,
         seed=args.seed,
         noise=args.noise,
@@ -88,6 +95,7 @@ def cmd_demos(args) -> int:
         keep_failures=not args.successes_only,
         learner_sha256=learner_sha,
     )
+    pin_if(plan.pinned)
     began = time.perf_counter()
     written = collect(plan, args.out, workers=args.workers)
     succeeded, steps = summarize(args.out, plan)

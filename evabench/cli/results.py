@@ -6,6 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from evabench.cli.common import pin_as_recorded
 from evabench.errors import UserError
 from evabench.leaderboard import DEFAULT_SPECS
 
@@ -62,6 +63,7 @@ def cmd_check_result(args: argparse.Namespace) -> int:
         raise UserError("--workers must be at least 1")
     if not (args.result / "summary.json").is_file():
         raise UserError(f"{args.result}: not a result folder (no summary.json)")
+    pin_as_recorded(args.result)
     specs, warnings = load_specs(args.specs or [Path("benchmark_specs")])
     for warning in warnings:
         print(f"warning: {warning}", file=sys.stderr)

@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from evabench.cli.common import use_backend_of
+from evabench.cli.common import pin_as_recorded, use_backend_of
 from evabench.errors import UserError
 
 
@@ -91,6 +91,7 @@ def cmd_verify(args: argparse.Namespace) -> int:
 
     if args.workers is not None and args.workers < 1:
         raise UserError("--workers must be at least 1")
+    pin_as_recorded(args.run)
     report = verify_run(args.run, args.sample, args.seed, args.spec, args.submission, replay=args.replay,
                         workers=args.workers)  # fmt: skip
     print_report(report, args.run)

@@ -71,7 +71,8 @@ def cmd_validate(args: argparse.Namespace) -> int:
         print(
             f"ok: {path}: {spec.name} v{spec.version}, {len(spec.suites)} suite(s), {n_tasks} task(s), "
             f"variations {', '.join(spec.variations) or 'none (clean only)'}, "
-            f"{render.profile} profile v{render.profile_version} ({OBSERVED_AT_WORDS[render.observed_at]}), "
+            f"{render.profile} profile v{render.profile_version} ({OBSERVED_AT_WORDS[render.observed_at]}"
+            f"{'; numerics pinned to x86-64-v3' if render.pinned else ''}), "
             f"hash {spec.hash[:12]}"
         )
     return 2 if failed else 0

@@ -50,7 +50,7 @@ import numpy as np
 from evabench.errors import UserError
 from evabench.files import write_atomic
 from evabench.policy import PolicyInterface, TaskContext, as_action_chunk, task_context
-from evabench.sim.render import PROFILES, Camera, Drawing
+from evabench.sim.render import PROFILE_VERSIONS, Camera, Drawing
 from evabench.sim.scene import Observation
 
 PLAN_FILE = "demos.json"
@@ -127,6 +127,21 @@ class DemoPlan:
     observed_at: str = "robosuite"
     """When within a step the observation is taken (evabench.sim.scene.OBSERVATION_INSTANTS); plans written
     before it observed at the step's end. A spec's plan takes its spec's."""
+    profile_version: int | None = None
+    """The profile's version (evabench.sim.render.PROFILE_VERSIONS); plans written before it drew as version 2,
+    and a plan naming version 2 is written as they were."""
+
+    @property
+    def drawing(self) -> Drawing:
+        """How the cameras draw, where no spec says: the profile's version, or anti-aliasing alone."""
+        if not self.profile:
+            return Drawing(antialias=self.antialias)
+        return PROFILE_VERSIONS[(self.profile, self.profile_version or 2)].drawing
+
+    @property
+    def pinned(self) -> bool:
+        """Whether the plan's profile version pins the numerics (evabench.numerics.PINS)."""
+        return bool(self.profile) and PROFILE_VERSIONS[(self.profile, self.profile_version or 2)].pinned
 
     def jobs(self) -> list[DemoJob]:
         if self.episodes:
@@ -140,11 +155,13 @@ class DemoPlan:
         data["learner_sha256"] = [list(pair) for pair in self.learner_sha256]
         data["episodes"] = [job.to_json() for job in self.episodes]
         # plans written before these fields compare equal
-        for name in ("spec", "spec_hash", "episodes", "keep_per_group", "profile"):
+        for name in ("spec", "spec_hash", "episodes", "keep_per_group", "profile", "profile_version"):
             if not data[name]:
                 del data[name]
         if data["observed_at"] == "step_end":
             del data["observed_at"]
+        if data.get("profile_version") == 2:  # what a plan that names no version draws: the same plan
+            del data["profile_version"]
         return data
 
 
@@ -211,7 +228,7 @@ class Collector:
         self.recorder = _Recorder(plan, OraclePolicy(), learner)
         self.scenes: dict[int, Any] = {}
         self.variations: Any = ()
-        self.drawing = PROFILES[plan.profile].drawing if plan.profile else Drawing(antialias=plan.antialias)
+        self.drawing = plan.drawing
         self.observed_at = plan.observed_at
         if plan.spec is not None:
             spec = load_plan_spec(plan)
@@ -404,6 +421,7 @@ def plan_from_json(data: dict[str, Any]) -> DemoPlan:
         keep_per_group=data.get("keep_per_group"),
         profile=data.get("profile"),
         observed_at=data.get("observed_at", "step_end"),
+        profile_version=data.get("profile_version"),
     )
 
 
@@ -628,6 +646,10 @@ def collect_plan(folder: Path, workers: int) -> int:
         raise UserError(f"{path}: not a demonstration plan ({exc})") from None
     if workers < 1:
         raise UserError("--workers must be at least 1")
+    if plan.pinned or (plan.spec is not None and load_plan_spec(plan).render.pinned):
+        from evabench import numerics
+
+        numerics.pin()
     began = time.perf_counter()
     written = collect(plan, folder, workers=workers)
     for line in group_report(plan, folder):

@@ -86,9 +86,12 @@ def begin_session(
     return sessions
 
 
-def other_cpus(sessions: list[dict[str, Any]], here: str) -> list[str]:
-    """The CPU models of the recorded sessions that are not `here`, in the order they first ran."""
-    seen = [s["machine"]["cpu"] for s in sessions if s.get("machine", {}).get("cpu")]
+def other_cpus(sessions: list[dict[str, Any]], here: str | None) -> list[str]:
+    """The numbers classes (numerics.numbers_class: a CPU model, or the pinned x86-64-v3 class) of the recorded
+    sessions that are not `here`, in the order they first ran."""
+    from evabench.numerics import numbers_class
+
+    seen = [numbers_class(s) for s in sessions if s.get("machine", {}).get("cpu")]
     return [cpu for i, cpu in enumerate(seen) if cpu != here and cpu not in seen[:i]]
 
 

@@ -545,6 +545,10 @@ def _run_benchmark(
     started = dt.datetime.now(dt.UTC)
     code = code_version()  # the code that runs: taken now, not after hours in which the checkout may move on
     spec = load_spec(spec_path)
+    if spec.render.pinned:  # the evabench command pinned itself already; a library caller is pinned here
+        from evabench.numerics import pin
+
+        pin()
     submission = load_submission(submission_path)
     selection = Selection.parse(only, spec)
     Campaign(spec, selection).check_selection()
@@ -655,7 +659,9 @@ def _begin_session(
     except OSError as exc:
         raise _cannot_write(exc) from None
     if resume:
-        here = sessions[-1]["machine"]["cpu"]
+        from evabench.numerics import numbers_class
+
+        here = numbers_class(sessions[-1])
         elsewhere = resuming.other_cpus(sessions[:-1], here)
         if elsewhere:
             print(

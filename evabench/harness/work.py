@@ -164,6 +164,10 @@ class Worker:
         self.spec = load_spec(config.spec_path)
         self.submission = load_submission(config.submission_path)
         self.policy = self.submission.load_policy().policy
+        if self.spec.render.pinned:  # the environment's pins came with the process; torch's are set here
+            from evabench.numerics import pin_torch
+
+            pin_torch()
         self.scenes: OrderedDict[tuple[str, int, int], Any] = OrderedDict()
         self.cache_size = config.scene_cache
         self.builds = 0

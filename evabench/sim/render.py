@@ -58,6 +58,10 @@ class Drawing:
     contacts and every privileged quantity use the full meshes: only what the GL context draws changes."""
     box_quads: int = BOX_QUADS
     """Quads per face edge of a box (MuJoCo's `numquads`); the added light is per pixel and needs none."""
+    exact_mipmaps: bool = False
+    """sRGB textures' mipmaps computed on the CPU (evabench/sim/mipmaps.py), the same on every CPU, rather
+    than by the GL driver, whose sRGB encoding differs between CPU vendors. Set by a profile's version, not
+    by a spec."""
 
 
 @dataclass(frozen=True)
@@ -70,11 +74,38 @@ class RenderProfile:
     drawing: Drawing
     about: str
     observed_at: str = "robosuite"
+    pinned: bool = False
+    """Whether the libraries that pick their kernels by CPU are pinned to one choice (evabench.numerics.PINS)
+    for every process of a run, so that its numbers are the same on any x86-64-v3 CPU."""
 
 
 #: The render profiles a spec can name, each at its current version. `fast`'s image change against `stock` is
 #: measured by `python -m bench --only profiles` (bench/README.md).
 PROFILES = {
+    "stock": RenderProfile(
+        "stock",
+        3,
+        Drawing(exact_mipmaps=True),
+        "LIBERO's own observation, taken at the instant it takes it, with sRGB mipmaps computed exactly and "
+        "the numerics pinned: the same bits on any x86-64-v3 CPU",
+        pinned=True,
+    ),
+    "fast": RenderProfile(
+        "fast",
+        3,
+        Drawing(antialias=False, reflections=False, mesh_cell_mm=3.0, box_quads=4, exact_mipmaps=True),
+        "no anti-aliasing, no mirror reflections, meshes clustered at 3 mm, boxes of 4x4 quads (for CPU work); "
+        "sRGB mipmaps computed exactly and the numerics pinned",
+        pinned=True,
+    ),
+}
+
+#: Every version of every profile: the retired ones still draw what the results that cite them recorded.
+#: Version 2 left sRGB mipmaps to the GL driver and the numerics to each library's choice for the CPU it
+#: found: bit for bit stock LIBERO's image on the CPU that drew it, other last bits on another CPU vendor.
+#: Version 1 also took the observation at the end of the step, one physics substep after stock LIBERO, and
+#: its stock profile drew boxes of 32x32 quads.
+_VERSION_2 = {
     "stock": RenderProfile(
         "stock", 2, Drawing(), "LIBERO's own observation: its image bit for bit, taken at the instant it takes it"
     ),
@@ -85,14 +116,11 @@ PROFILES = {
         "no anti-aliasing, no mirror reflections, meshes clustered at 3 mm, boxes of 4x4 quads (for CPU work)",
     ),
 }
-
-#: Every version of every profile: the retired ones still draw what the results that cite them recorded.
-#: Version 1 took the observation at the end of the step, one physics substep after stock LIBERO, and its
-#: stock profile drew boxes of 32x32 quads.
 PROFILE_VERSIONS = {
     (p.name, p.version): p
     for p in (
         *PROFILES.values(),
+        *_VERSION_2.values(),
         RenderProfile(
             "stock",
             1,
@@ -100,7 +128,7 @@ PROFILE_VERSIONS = {
             "LIBERO's own image (4x multisampling), within a level of it on average",
             "step_end",
         ),
-        replace(PROFILES["fast"], version=1, observed_at="step_end"),
+        replace(_VERSION_2["fast"], version=1, observed_at="step_end"),
     )
 }
 
@@ -165,7 +193,7 @@ class SceneRenderer:
         quality.offsamples = 4 if drawing.antialias else 0
         quality.numquads = drawing.box_quads
         with simplified_meshes(model, drawing.mesh_cell_mm / 1000):
-            self._context = RenderContext(model, height, width)
+            self._context = RenderContext(model, height, width, exact_mipmaps=drawing.exact_mipmaps)
         self._renderers: dict[tuple[int, int], mujoco.Renderer] = {}
         sizes = dict.fromkeys((cam.height, cam.width) for cam in self.cameras)
         self._make_renderers(*sizes)

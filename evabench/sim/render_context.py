@@ -13,6 +13,9 @@ with offscreen buffers of the largest, and leaves out what no image reads:
   recur across LIBERO-Object's tasks; a batch's copies of a scene share every one) is taken from it: with
   MUJOCO_GL=egl every context is made in one share group. Elsewhere each context uploads its own.
 
+Under a render profile with exact mipmaps (version 3 on), an sRGB texture's mipmaps are replaced, right after
+MuJoCo's upload, by those evabench.sim.mipmaps computes: the driver's differ between CPU vendors.
+
 The images are the same bit for bit (tests/test_render_context.py).
 """
 
@@ -32,8 +35,9 @@ from evabench.sim import memory
 #: MuJoCo's default MjvScene capacity, as `mujoco.Renderer` makes it.
 MAX_GEOM = 10000
 
-#: A texture's identity across models: type, size, channels, colour space and a digest of its pixels.
-TextureKey = tuple[int, int, int, int, int, str]
+#: A texture's identity across models: type, size, channels, colour space, a digest of its pixels, and whether
+#: its sRGB mipmaps were computed on the CPU (evabench/sim/mipmaps.py) or by the GL driver.
+TextureKey = tuple[int, int, int, int, int, str, bool]
 
 
 class _Shared:
@@ -44,7 +48,10 @@ class _Shared:
         self.keys: weakref.WeakKeyDictionary[mujoco.MjModel, dict[int, TextureKey]] = weakref.WeakKeyDictionary()
         self.root: Any = None  # a context of the share group that lives as long as the process
 
-    def key(self, model: mujoco.MjModel, texture: int) -> TextureKey:
+    def key(self, model: mujoco.MjModel, texture: int, exact_mipmaps: bool) -> TextureKey:
+        return (*self._content(model, texture), exact_mipmaps and _srgb_2d(model, texture))
+
+    def _content(self, model: mujoco.MjModel, texture: int) -> tuple[int, int, int, int, int, str]:
         known = self.keys.setdefault(model, {})
         if texture not in known:
             start, size = int(model.tex_adr[texture]), _texture_bytes(model, texture)
@@ -65,6 +72,51 @@ _shared = _Shared()
 
 def _texture_bytes(model: mujoco.MjModel, texture: int) -> int:
     return int(model.tex_width[texture] * model.tex_height[texture] * model.tex_nchannel[texture])
+
+
+def _srgb_2d(model: mujoco.MjModel, texture: int) -> bool:
+    """Whether the GL driver would make the texture's mipmaps in sRGB (where CPUs disagree: mipmaps.py)."""
+    return bool(
+        model.tex_type[texture] == mujoco.mjtTexture.mjTEXTURE_2D
+        and model.tex_colorspace[texture] == mujoco.mjtColorSpace.mjCOLORSPACE_SRGB
+        and model.tex_nchannel[texture] in (3, 4)
+    )
+
+
+#: Mip chains computed lately, by texture (TextureKey): a worker that builds a task's scene again, or the
+#: next task's with the same textures, takes them from here (0.5 s for a 2048x2048 texture, 2026-12-22).
+_MIPMAP_CACHE: dict[TextureKey, list[np.ndarray]] = {}
+MIPMAP_CACHE_SIZE = 8
+
+
+def _mip_levels(model: mujoco.MjModel, texture: int, key: TextureKey) -> list[np.ndarray]:
+    from evabench.sim import mipmaps
+
+    if key in _MIPMAP_CACHE:
+        _MIPMAP_CACHE[key] = _MIPMAP_CACHE.pop(key)  # most recently used last
+        return _MIPMAP_CACHE[key]
+    width, height, channels = (int(a[texture]) for a in (model.tex_width, model.tex_height, model.tex_nchannel))
+    start = int(model.tex_adr[texture])
+    image = np.asarray(model.tex_data)[start : start + width * height * channels].reshape(height, width, channels)
+    _MIPMAP_CACHE[key] = mipmaps.levels(image)
+    while len(_MIPMAP_CACHE) > MIPMAP_CACHE_SIZE:
+        del _MIPMAP_CACHE[next(iter(_MIPMAP_CACHE))]
+    return _MIPMAP_CACHE[key]
+
+
+def _upload_exact_mipmaps(model: mujoco.MjModel, name: int, texture: int, key: TextureKey) -> None:
+    """Replace the driver's mipmaps of an sRGB texture (GL name `name`) with those of evabench.sim.mipmaps."""
+    from OpenGL import GL
+
+    rgb = model.tex_nchannel[texture] == 3
+    GL.glBindTexture(GL.GL_TEXTURE_2D, name)
+    GL.glPixelStorei(GL.GL_UNPACK_ALIGNMENT, 1)
+    for level, pixels in enumerate(_mip_levels(model, texture, key), start=1):
+        GL.glTexImage2D(
+            GL.GL_TEXTURE_2D, level, GL.GL_SRGB8 if rgb else GL.GL_SRGB8_ALPHA8, pixels.shape[1], pixels.shape[0],
+            0, GL.GL_RGB if rgb else GL.GL_RGBA, GL.GL_UNSIGNED_BYTE, pixels,
+        )  # fmt: skip
+    GL.glBindTexture(GL.GL_TEXTURE_2D, 0)
 
 
 def used_textures(model: mujoco.MjModel) -> set[int]:
@@ -134,8 +186,9 @@ def _sharing_egl_context(share: Any) -> Any:
 class RenderContext:
     """One GL context and MjrContext for a model, drawing images of up to (height, width) pixels."""
 
-    def __init__(self, model: mujoco.MjModel, height: int, width: int):
+    def __init__(self, model: mujoco.MjModel, height: int, width: int, *, exact_mipmaps: bool = False):
         self.model = model
+        self.exact_mipmaps = exact_mipmaps
         self.height, self.width = height, width
         self.shadows = bool(model.light_castshadow.any())
         self.users = 0
@@ -151,7 +204,7 @@ class RenderContext:
     def _make(self, model: mujoco.MjModel) -> mujoco.MjrContext:
         """MuJoCo's context for the model, with only the textures no other context holds uploaded in full."""
         used = sorted(used_textures(model))
-        keys = {t: _shared.key(model, t) for t in used}
+        keys = {t: _shared.key(model, t, self.exact_mipmaps) for t in used}
         taken, first = set(), set()
         for t in used:  # a texture held already, or the same pixels as an earlier one of this model, is taken
             if keys[t] in self._textures or keys[t] in first:
@@ -170,6 +223,9 @@ class RenderContext:
         finally:
             model.tex_width[:], model.tex_height[:] = saved[0], saved[1]
             vis.offwidth, vis.offheight, quality.shadowsize = saved[2:]
+        for t in used:
+            if keys[t][-1] and t not in taken:  # this context uploaded it: its mipmaps are made here
+                _upload_exact_mipmaps(model, int(mjr.texture[t]), t, keys[t])
         memory.evict_render_data(model)  # what the upload read back from disk leaves the resident set again
         if taken:
             from OpenGL import GL

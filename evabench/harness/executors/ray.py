@@ -208,7 +208,11 @@ class RayExecutor:
                     num_cpus=workers,
                 )
         self.config = config
-        self.actor_class = ray.remote(num_cpus=1, max_restarts=0)(_ActorWorker)
+        from evabench import numerics
+
+        # A pinned run's actors start with the pins set (on a cluster that was started unpinned too).
+        pinned = {"runtime_env": {"env_vars": dict(numerics.PINS)}} if numerics.pinned() else {}
+        self.actor_class = ray.remote(num_cpus=1, max_restarts=0, **pinned)(_ActorWorker)
         self.workers_here = workers if self.owns_cluster else 1  # on a cluster of its own, all on this machine
         self.slots = [_Slot(self.actor_class.remote(config, self.workers_here)) for _ in range(workers)]
         self.queue = TaskQueue()
