@@ -75,3 +75,24 @@ def test_replay_takes_each_tasks_phase_in_plan_order_and_leaves_the_arms_out():
     assert (best.recorded, best.failures_recorded, best.needed, best.failures_needed) == (20, 1, 20, 1)
     assert best.interval == confidence_sequence(1, 20, 0.05)
     assert (rows[1, "clean"].needed, rows[1, "clean"].variation) == (10, None)
+
+
+def test_a_phase_is_looked_at_every_block_from_min_episodes_and_at_its_last_episode():
+    rule = SequentialRule(width=0.3, min_episodes=7, block=5)
+    assert rule.looks(22) == [10, 15, 20, 22] and rule.looks(10) == [10] and rule.looks(0) == []
+    assert rule.stop([False] * 12, 22) is None  # 0 of 10 is not decided, and the look at 15 is not reached
+    assert rule.stop([False] * 15, 22) == 15
+    assert rule.stop([i % 2 == 0 for i in range(21)], 22) is None
+    assert rule.stop([i % 2 == 0 for i in range(22)], 22) == 22  # the last episode ends it, decided or not
+    assert (rule.fewest(22), rule.fewest(12)) == (15, 12)
+
+
+@pytest.mark.parametrize("rate", [0.0, 0.08, 0.3, 0.5, 0.92])
+def test_the_expected_episodes_are_the_rules_mean_over_drawn_outcomes(rate):
+    rule = SequentialRule(width=0.3)
+    failed = np.random.default_rng(3).random((4000, 50)) < rate
+    drawn = np.array([rule.needed(list(f)) for f in failed])
+    assert rule.expected(50, rate) == pytest.approx(drawn.mean(), abs=4 * drawn.std() / np.sqrt(len(drawn)) + 0.01)
+    assert rule.expected(50, rate) == pytest.approx(rule.expected(50, 1 - rate))
+    assert rule.fewest(50) <= rule.expected(50, rate) <= 50
+    assert rule.expected(50, 0.0) == rule.fewest(50) == 15
