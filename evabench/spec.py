@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from evabench.errors import SpecError, clip
+from evabench.harness.sequential import SequentialRule
 from evabench.sim import suites as libero_suites
 from evabench.sim.render import PROFILE_VERSIONS, PROFILES, STOCK_DRAWING, Drawing
 from evabench.validation import did_you_mean, field_path, load_document, non_finite_numbers, path_inside
@@ -217,6 +218,33 @@ class EarlyStopping:
 
 
 @dataclass(frozen=True)
+class SequentialSettings:
+    """Sequential evaluation (evabench.harness.sequential): a task's episodes of each phase named stop once
+    its failure rate's anytime-valid interval is decided. The defaults are the rule's own."""
+
+    phases: tuple[str, ...] = ("random", "best")
+    """Which of the phases that measure one rate per task stop early: 'random', 'best' (the spec's own search;
+    an ablation arm's Best runs in full) and 'clean' (only in a spec without variations, whose clean episodes
+    are no objective's reference)."""
+    width: float = SequentialRule.width
+    """Widest interval (high - low) at which a task's phase stops."""
+    alpha: float = SequentialRule.alpha
+    """1 - the interval's coverage, at every number of episodes at once."""
+    min_episodes: int = SequentialRule.min_episodes
+    """Episodes a task's phase runs before the first look."""
+    block: int = SequentialRule.block
+    """Episodes between two looks, issued together."""
+
+    @property
+    def rule(self) -> SequentialRule:
+        return SequentialRule(self.width, self.alpha, self.min_episodes, self.block)
+
+    def covers(self, phase: str, arm: str | None = None) -> bool:
+        """Whether the rule stops this phase's episodes (never an ablation arm's)."""
+        return arm is None and phase in self.phases
+
+
+@dataclass(frozen=True)
 class Arm:
     """A search run beside the spec's own for an ablation: the protocol's optimizer and early stopping with
     some settings changed. Each arm searches every (task, variation) the spec does, from the same clean
@@ -263,6 +291,9 @@ class Protocol:
     ablation_top_k: int = 0
     """When > 0, every search ends by running its k highest-scoring configurations again, on the
     evaluation init states (the Top phase): a measure that random search and CMA-ES share."""
+    sequential: SequentialSettings | None = None
+    """When set, the phases it names stop a task's episodes once its failure rate is decided; None: every
+    planned episode runs."""
 
     def searches(self) -> tuple[tuple[str | None, OptimizerSettings, EarlyStopping], ...]:
         """(arm name or None for the spec's own, optimizer, early stopping) of every search per (task, variation)."""
@@ -315,7 +346,7 @@ def _drop_later_defaults(protocol: dict[str, Any]) -> None:
     specs from before them keep their hashes (the ablation arms' own settings are all kept)."""
     if protocol["optimized"]["adapt_sigma"]:
         del protocol["optimized"]["adapt_sigma"]
-    for name, default in (("ablation_arms", []), ("ablation_top_k", 0)):
+    for name, default in (("ablation_arms", []), ("ablation_top_k", 0), ("sequential", None)):
         if protocol[name] == default:
             del protocol[name]
 
@@ -523,6 +554,7 @@ class _Builder:
                 f"must be at most the evaluation's {body['evaluation']['episodes_per_task']} episodes per task, "
                 f"which re-run the top configurations (got {top_k})",
             )
+        sequential = self.sequential(body, suites) if "sequential" in body else None
         return Protocol(
             clean=body.get("clean", {}).get("enabled", True),
             wait_steps=body.get("wait_steps", 10),
@@ -535,7 +567,40 @@ class _Builder:
             ablation_scale_ratios=tuple(float(r) for r in ablations.get("scale_ratios", ())),
             ablation_arms=arms,
             ablation_top_k=top_k,
+            sequential=sequential,
         )
+
+    def sequential(self, body: dict[str, Any], suites: tuple[SuiteSettings, ...]) -> SequentialSettings:
+        """The stopping rule `body['sequential']` sets: every phase it names must run (clean only without
+        variations) and be able to stop before its last episode."""
+        where = ["protocol", "sequential"]
+        raw = body["sequential"]
+        settings = SequentialSettings(**{**raw, "phases": tuple(raw.get("phases", SequentialSettings.phases))})
+        settings = dataclasses.replace(settings, width=float(settings.width), alpha=float(settings.alpha))  # 1 is 1.0
+        variations = bool(self.raw["variations"])
+        planned = {
+            "clean": [(f" of {s.name}", len(s.init_states)) for s in suites],
+            "random": [("", body["random"]["episodes_per_task"])] if variations else [],
+            "best": [("", body["evaluation"]["episodes_per_task"])] if variations else [],
+        }
+        rule = settings.rule
+        for phase in settings.phases:
+            if phase == "clean" and variations:
+                why = "every init state's clean episode is the reference the objective compares with"
+                self.problem(
+                    [*where, "phases"], f"clean cannot stop early in a spec with variations: {why} (got clean)"
+                )
+                continue
+            if phase != "clean" and not variations:
+                self.problem([*where, "phases"], f"the spec has no variations, so no {phase} phase runs (got {phase})")
+                continue
+            for suite, n in planned[phase]:
+                if n and rule.fewest(n) >= n:
+                    self.problem(where, f"can stop none of the {n} {phase} episodes a task{suite} before the last: "
+                                 f"looking every {rule.block} from {rule.min_episodes}, no earlier look can find an "
+                                 f"interval {rule.width:g} wide at alpha {rule.alpha:g} (widen width, plan more "
+                                 f"episodes, or leave {phase} out of phases; got width {rule.width:g})")  # fmt: skip
+        return settings
 
     def optimizer(self, body: dict[str, Any], where: list[Any]) -> OptimizerSettings:
         settings = OptimizerSettings(**body)

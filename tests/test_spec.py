@@ -296,3 +296,70 @@ def test_a_long_list_of_problems_is_cut_with_a_count(spec_writer):
     lines = problems(spec_writer(lambda raw: raw["suites"]["libero_spatial"].update(tasks=list(range(100)))))
     assert len(lines) == 21
     assert lines[-1] == "smoke.yaml: and 70 more problems"
+
+
+def sequential(**rule):
+    """An edit giving the smoke spec 20 Random and Best episodes a task and a sequential rule (`rule`'s settings)."""
+
+    def edit(raw):
+        raw["protocol"]["random"]["episodes_per_task"] = raw["protocol"]["evaluation"]["episodes_per_task"] = 20
+        raw["protocol"]["sequential"] = rule
+
+    return edit
+
+
+def test_a_sequential_rule_is_filled_in_and_hashed_only_where_set(spec_writer):
+    plain = load_spec(spec_writer(sequential(), "plain.yaml"))
+    assert plain.protocol.sequential.phases == ("random", "best")
+    assert (plain.protocol.sequential.width, plain.protocol.sequential.alpha) == (0.3, 0.05)
+    assert plain.protocol.sequential.rule.fewest(20) == 15
+
+    def without(raw):
+        sequential()(raw)
+        del raw["protocol"]["sequential"]
+
+    unset = load_spec(spec_writer(without, "unset.yaml"))
+    assert unset.protocol.sequential is None and "sequential" not in unset.to_dict()["protocol"]
+    assert plain.hash != unset.hash
+    assert plain.to_dict()["protocol"]["sequential"] == {"phases": ["random", "best"], "width": 0.3, "alpha": 0.05,
+                                                         "min_episodes": 5, "block": 5}  # fmt: skip
+    written = load_spec(spec_writer(sequential(phases=["random", "best"], width=0.3, min_episodes=5), "same.yaml"))
+    assert written.hash == plain.hash  # the defaults written out are the same spec
+    one = load_spec(spec_writer(sequential(width=1), "one.yaml"))
+    assert one.hash == load_spec(spec_writer(sequential(width=1.0), "one-point-zero.yaml")).hash
+    assert load_spec(spec_writer(sequential(block=3), "other.yaml")).hash != plain.hash
+
+
+@pytest.mark.parametrize(
+    ("rule", "message"),
+    [
+        ({"width": 0}, "protocol.sequential.width: must be > 0 (got 0)"),
+        ({"alpha": 1}, "protocol.sequential.alpha: must be < 1 (got 1)"),
+        ({"block": 0}, "protocol.sequential.block: must be >= 1 (got 0)"),
+        ({"phases": ["top"]}, "protocol.sequential.phases[0]: must be one of clean, random, best (got 'top')"),
+        ({"phases": []}, "protocol.sequential.phases: must have at least 1 item(s)"),
+        ({"stop": True}, "protocol.sequential.stop: unknown key (allowed: phases, width, alpha, min_episodes, block)"),
+        ({"phases": ["clean"]}, "protocol.sequential.phases: clean cannot stop early in a spec with variations: "
+                                "every init state's clean episode is the reference the objective compares with "
+                                "(got clean)"),
+        ({"width": 0.2}, "protocol.sequential: can stop none of the 20 random episodes a task before the last: "
+                         "looking every 5 from 5, no earlier look can find an interval 0.2 wide at alpha 0.05 "
+                         "(widen width, plan more episodes, or leave random out of phases; got width 0.2)"),
+    ],
+)  # fmt: skip
+def test_a_bad_sequential_rule_names_its_field(spec_writer, rule, message):
+    lines = problems(spec_writer(sequential(**rule)))
+    assert any(line.startswith(f"smoke.yaml: {message}") for line in lines), lines
+
+
+def test_a_clean_only_spec_may_stop_its_clean_phase_and_nothing_else(tmp_path):
+    raw = yaml.safe_load((SPECS / "eva-libero-lite-clean.yaml").read_text())
+    path = tmp_path / "clean.yaml"
+    raw["protocol"]["sequential"] = {"phases": ["clean"]}
+    path.write_text(yaml.safe_dump(raw))
+    assert load_spec(path).protocol.sequential.covers("clean")
+    raw["protocol"]["sequential"] = {"phases": ["clean", "random"]}
+    path.write_text(yaml.safe_dump(raw))
+    assert problems(path) == [
+        "clean.yaml: protocol.sequential.phases: the spec has no variations, so no random phase runs (got random)"
+    ]

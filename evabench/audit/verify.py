@@ -141,6 +141,7 @@ def check_integrity(run: Path, spec, submission, summary, manifest, records) -> 
         problems.append("summary.json: records_sha256 does not match episodes.jsonl (records added, removed or edited)")
     if summary["episodes"] != len(records):
         problems.append(f"summary.json: says {summary['episodes']} episodes, episodes.jsonl holds {len(records)}")
+    problems += check_sequential(spec, manifest, summary, records)
     campaign = Campaign(spec, Selection.parse(manifest.get("only"), spec), done={r["key"]: r for r in records})
     try:
         replayed = campaign.run(_Replay(), lambda r: None)
@@ -152,6 +153,42 @@ def check_integrity(run: Path, spec, submission, summary, manifest, records) -> 
         if not same_numbers(again.get(section), summary.get(section)):
             problems.append(f"summary.json: '{section}' does not follow from the episodes (the summary was edited)")
     return problems + check_labels(run, summary, records)
+
+
+def check_sequential(spec, manifest, summary, records) -> list[str]:
+    """Under a spec's sequential rule, a run holds exactly the episodes the rule asks for: its decisions are
+    recomputed from the recorded outcomes, task by task and phase by phase in plan order, and a phase that
+    lacks an episode the rule needed, or holds episodes past where it stopped, is named; the summary's
+    `sequential` section must follow from the records."""
+    from evabench.harness import sequential as seq
+    from evabench.harness.run import Campaign, Selection
+    from evabench.harness.summary import sequential_section
+
+    settings = spec.protocol.sequential
+    if settings is None:
+        extra = "sequential" in summary
+        return ["summary.json: has a 'sequential' section, but the spec sets no sequential rule"] if extra else []
+    campaign = Campaign(spec, Selection.parse(manifest.get("only"), spec))
+    planned = []
+    for suite, task in campaign.tasks():
+        planned += [(suite.name, task, None, "clean")]
+        planned += [
+            (suite.name, task, v, p) for v in campaign.variations_for(suite.name, task) for p in ("random", "best")
+        ]
+    recorded = seq.by_phase(records, settings.phases)
+    problems = []
+    for suite, task, variation, phase in planned:
+        if phase not in settings.phases:
+            continue
+        why = seq.misrecorded(recorded.pop((suite, task, variation, phase), {}), settings.rule,
+                              seq.planned(spec, suite, phase))  # fmt: skip
+        if why:
+            problems.append(f"episodes.jsonl: {suite} task {task} {variation or 'clean'} {phase} phase: {why}")
+    for suite, task, variation, phase in sorted(recorded, key=str):
+        problems.append(f"episodes.jsonl: {suite} task {task} {variation or 'clean'} {phase} phase: not in the plan")
+    if not same_numbers(sequential_section(records, spec), summary.get("sequential")):
+        problems.append("summary.json: 'sequential' does not follow from the episodes (the summary was edited)")
+    return problems
 
 
 def same_numbers(a: Any, b: Any, tolerance: float = PLAN_TOLERANCE) -> bool:

@@ -10,7 +10,9 @@ same search with some settings changed, or random search) has a driver of its
 own per (task, variation), from the same clean references; its episodes carry
 the arm's name. Drivers are generators that yield batches of episodes; all of
 them advance together, so an executor with several workers is kept busy.
-Every random draw comes from the spec's seed and the episode's identity.
+Every random draw comes from the spec's seed and the episode's identity. Under
+a spec's sequential rule, the phases it names yield a task's episodes up to one
+look at a time, in plan order, and end once the outcomes so far decide them.
 """
 
 from __future__ import annotations
@@ -195,7 +197,26 @@ class Campaign:
     # --- drivers ----------------------------------------------------------
 
     def clean_driver(self, suite, task) -> Driver:
-        yield [self.job(suite, task, None, "clean", i, init) for i, init in enumerate(suite.init_states)]
+        yield from self._measure(
+            [self.job(suite, task, None, "clean", i, init) for i, init in enumerate(suite.init_states)]
+        )
+
+    def _measure(self, batch: Batch) -> Driver:
+        """One task's episodes of a phase that measures one rate: all at once, or, where the spec's sequential
+        rule covers the phase, in plan order up to each of its looks, until the outcomes so far decide it
+        (evabench.harness.sequential; an errored episode counts as a failure). The decision depends on the
+        recorded outcomes alone, so every executor, worker count and resumed run makes the same one."""
+        sequential = self.spec.protocol.sequential
+        if not batch or sequential is None or not sequential.covers(batch[0].phase, batch[0].arm):
+            yield batch
+            return
+        rule, failed, start = sequential.rule, [], 0
+        for look in rule.looks(len(batch)):
+            results = yield batch[start:look]
+            failed += [not r["success"] for r in results]
+            start = look
+            if rule.stop(failed, len(batch)) is not None:
+                return
 
     def variation_driver(self, suite, task, kind) -> Driver:
         """Random samples, then the spec's own search of one (task, variation)."""
@@ -206,7 +227,9 @@ class Campaign:
             space.sample_uniform(derive_rng(spec.seed, "random", suite.name, task, kind, j), 1)[0]
             for j in range(p.random_episodes)
         ]
-        yield [self.job(suite, task, kind, "random", j, inits[j % len(inits)], z=z) for j, z in enumerate(random_z)]
+        yield from self._measure(
+            [self.job(suite, task, kind, "random", j, inits[j % len(inits)], z=z) for j, z in enumerate(random_z)]
+        )
         yield from self._search(suite, task, kind, None, p.optimized, p.early_stopping)
 
     def arm_driver(self, suite, task, kind, arm) -> Driver:
@@ -260,7 +283,7 @@ class Campaign:
             log.final = {"generations": generations_run}
         else:
             log.final = {"generations": generations_run, **self._distribution_entry(final, space)}
-            yield self._from_distribution(suite, task, kind, "best", final, None, arm=arm)
+            yield from self._measure(self._from_distribution(suite, task, kind, "best", final, None, arm=arm))
         if ablations:
             for i, ratio in enumerate(p.ablation_scale_ratios):
                 yield self._from_distribution(suite, task, kind, "ablation-scale", final, i, scale=ratio)
