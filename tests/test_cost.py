@@ -130,3 +130,27 @@ def test_plan_refuses_what_it_cannot_cost_in_one_line(args, message, capsys, mon
     err = capsys.readouterr().err
     assert code == 2
     assert err.startswith(message) and err.count("\n") == 1, err
+
+
+def test_a_sequential_rule_plans_its_earliest_looks_at_least_and_says_what_it_is_expected_to_save(capsys):
+    """tests/specs/sequential.yaml: 2 tasks of 8 Random and 8 Best episodes, the earliest look that can stop
+    them at 6; clean runs in full. The expected episodes at a rate are the rule's exact mean, per phase."""
+    path = REPO / "tests" / "specs" / "sequential.yaml"
+    spec = load_spec(path)
+    plan = Campaign(spec).plan()
+    assert {row: (t.episodes, plan.least[row].episodes) for row, t in plan.most.items()} == {
+        "clean": (4, 4), "random": (16, 12), "optimized": (6, 6), "best": (16, 12)
+    }  # fmt: skip
+    assert plan.expected_episodes(0.0) == plan.expected_episodes(1.0) == plan.fewest_episodes == 34
+    rule = spec.protocol.sequential.rule
+    assert plan.expected_episodes(0.3) == pytest.approx(42 - 4 * (8 - rule.expected(8, 0.3)))
+    assert main(["plan", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert "at least: every phase the sequential rule covers stopped at its earliest look" in out
+    line = next(line for line in out.splitlines() if line.strip().startswith("0.3 or 0.7"))
+    expected, theirs = plan.expected_episodes(0.3), plan.sequential_episodes(0.3)
+    assert plan.sequential_episodes() == 32
+    assert numbers(line) == [0.3, 0.7, round(expected), round(100 * (1 - expected / 42)), round(theirs), 32,
+                             round(100 * (1 - theirs / 32))]  # fmt: skip
+    assert main(["plan", str(SPECS / "eva-libero-lite.yaml")]) == 0
+    assert "sequential" not in capsys.readouterr().out

@@ -161,7 +161,13 @@ def cmd_plan(args: argparse.Namespace) -> int:
             line += f"   {got.episodes:>10,d} {got.steps:>10,d}"
         print(line)
     if plan.fewest_episodes < plan.episodes:
-        print("at least: every search stopped by early stopping at its earliest generation")
+        stops = ["every search stopped by early stopping at its earliest generation"] if any(
+            plan.least[r].episodes < plan.most[r].episodes for r in plan.most if r.startswith("optimized")
+        ) else []  # fmt: skip
+        stops += ["every phase the sequential rule covers stopped at its earliest look"] if plan.sequential else []
+        print(f"at least: {' and '.join(stops)}")
+    if plan.sequential:
+        _print_sequential(spec, plan)
 
     recorded = totals[2]
     rate = args.seconds_per_step or (cost.seconds_per_step(rows) if rows else None)
@@ -184,6 +190,28 @@ def cmd_plan(args: argparse.Namespace) -> int:
         price = most * args.workers * args.price_per_hour
         print(f"cost at {args.price_per_hour:g} per worker-hour: at most {price:,.2f}")
     return 0
+
+
+SEQUENTIAL_RATES = (0.0, 0.05, 0.1, 0.2, 0.3, 0.5)
+"""The failure rates at which `plan` says what a sequential rule is expected to save (it saves alike at r and 1 - r)."""
+
+
+def _print_sequential(spec, plan) -> None:
+    """What the spec's sequential rule is expected to save: the rule's exact mean episodes at a few failure rates,
+    since what it saves depends on the policy's tasks' rates, which the spec does not know."""
+    settings = spec.protocol.sequential
+    print(f"sequential ({', '.join(settings.phases)}): a task's phase stops once its failure rate's "
+          f"{1 - settings.alpha:.0%} confidence sequence is at most {settings.width:g} wide, looked at every "
+          f"{settings.block} episodes from {settings.min_episodes}")  # fmt: skip
+    covered = plan.sequential_episodes()
+    print(f"episodes expected, every search at its most (of the {covered:,.0f} in the phases the rule covers), "
+          "where every task's episodes fail at a rate of:")  # fmt: skip
+    for rate in SEQUENTIAL_RATES:
+        expected, theirs = plan.expected_episodes(rate), plan.sequential_episodes(rate)
+        rates = f"{rate:g}" if rate == 0.5 else f"{rate:g} or {1 - rate:g}"
+        print(f"  {rates:13s} {expected:>10,.0f} ({1 - expected / plan.episodes:.0%} fewer than at most; "
+              f"{theirs:,.0f} of those {covered:,.0f}, {1 - theirs / covered:.0%} fewer)")  # fmt: skip
+    print("a policy whose tasks are clear-cut saves most; one whose rates sit near 0.5 saves nothing")
 
 
 def _compared_with(args: argparse.Namespace, spec) -> tuple[Path | None, bool]:

@@ -3,13 +3,17 @@ what a result of it recorded; and the hours those steps take at a rate per step,
 records or given.
 
 "At most" is every search running all its generations and every episode running to its step limit. "At least"
-is every search stopped by early stopping at its earliest generation (episodes still to their limit: a policy
-that succeeds ends its episodes sooner, which only a result can say). The numbers come from the spec alone, so
-`evabench plan` answers before anything runs; a result's records say what a policy actually took.
+is every search stopped by early stopping at its earliest generation and every phase the spec's sequential rule
+covers stopped at its earliest look (episodes still to their limit: a policy that succeeds ends its episodes
+sooner, which only a result can say). Under a sequential rule a plan also says the episodes expected at a given
+failure rate (the rule's exact mean, evabench.harness.sequential.SequentialRule.expected): what a policy saves
+depends on its tasks' rates, which the spec cannot know. The numbers come from the spec alone, so `evabench
+plan` answers before anything runs; a result's records say what a policy actually took.
 """
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any
@@ -50,7 +54,7 @@ def search_episodes(protocol: Protocol) -> list[tuple[str, int, int]]:
     search and what measures it, then each ablation arm's search. Mirrors the drivers of evabench.harness.run."""
     p = protocol
     n = p.evaluation_episodes
-    rows: list[tuple[str, int, int]] = [("random", p.random_episodes, p.random_episodes)]
+    rows: list[tuple[str, int, int]] = [("random", p.random_episodes, fewest(p, "random", p.random_episodes))]
     for arm, settings, stopping in p.searches():
         most, least = settings.generations, earliest_generations(settings, stopping)
         rows.append((label("optimized", arm), settings.population * most, settings.population * least))
@@ -59,12 +63,19 @@ def search_episodes(protocol: Protocol) -> list[tuple[str, int, int]]:
             surely = [g for g in p.ablation_generations if g <= least]
             rows.append(("ablation-generation", n * len(reached), n * len(surely)))
         if settings.has_distribution:  # random search and Optuna's samplers have none to sample Best from
-            rows.append((label("best", arm), n, n))
+            rows.append((label("best", arm), n, fewest(p, "best", n, arm)))
         if arm is None and p.ablation_scale_ratios:
             rows.append(("ablation-scale", n * len(p.ablation_scale_ratios), n * len(p.ablation_scale_ratios)))
         if p.ablation_top_k:
             rows.append((label("top", arm), n, n))
     return rows
+
+
+def fewest(protocol: Protocol, phase: str, planned: int, arm: str | None = None) -> int:
+    """The fewest of a task's `planned` episodes of `phase` that run: its earliest look where the spec's
+    sequential rule covers it, else all."""
+    rule = protocol.sequential
+    return rule.rule.fewest(planned) if rule and rule.covers(phase, arm) else planned
 
 
 @dataclass
@@ -77,20 +88,42 @@ class Plan:
     """(task, variation) pairs searched."""
     most: dict[str, Tally] = field(default_factory=dict)
     least: dict[str, Tally] = field(default_factory=dict)
+    sequential: Counter[int] = field(default_factory=Counter)
+    """How many tasks' phases the spec's sequential rule may stop early, by their planned episodes."""
 
     @classmethod
     def of(cls, spec: Spec, searched: Iterable[tuple[SuiteSettings, int, list[str]]]) -> Plan:
         """The plan of `searched`: (suite, task, the variations searched on it), as evabench.harness.run plans them."""
         plan = cls(spec)
-        rows = search_episodes(spec.protocol)
+        p = spec.protocol
+        rows = search_episodes(p)
+        covered = [(row, n) for row, n in (("random", p.random_episodes), ("best", p.evaluation_episodes))
+                   if p.sequential and p.sequential.covers(row) and n]  # fmt: skip
         for suite, _task, variations in searched:
             plan.tasks += 1
-            plan._add("clean", len(suite.init_states), len(suite.init_states), suite.max_steps)
+            inits = len(suite.init_states)
+            plan._add("clean", inits, fewest(p, "clean", inits), suite.max_steps)
+            if p.sequential and p.sequential.covers("clean"):
+                plan.sequential[inits] += 1
             for _ in variations:
                 plan.searches += 1
                 for row, most, least in rows:
                     plan._add(row, most, least, suite.max_steps)
+                plan.sequential.update(n for _, n in covered)
         return plan
+
+    def sequential_episodes(self, rate: float | None = None) -> float:
+        """Episodes of the phases the sequential rule covers: all planned (`rate` None), or expected when each of
+        them fails with probability `rate` (the same on every task)."""
+        if rate is None:
+            return sum(n * count for n, count in self.sequential.items())
+        rule = self.spec.protocol.sequential.rule
+        return sum(count * rule.expected(n, rate) for n, count in self.sequential.items())
+
+    def expected_episodes(self, rate: float) -> float:
+        """Episodes expected, every search at its most, when each episode of a phase the sequential rule covers
+        fails with probability `rate`."""
+        return self.episodes - self.sequential_episodes() + self.sequential_episodes(rate)
 
     def _add(self, row: str, most: int, least: int, max_steps: int) -> None:
         self.most.setdefault(row, Tally()).add(most, most * max_steps)
