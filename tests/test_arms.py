@@ -72,7 +72,7 @@ def test_the_optimizers_spec_gives_every_arm_the_same_budget_on_the_ablation_spe
     assert {a.name: a.optimized.optimizer for a in spec.protocol.ablation_arms} == {
         "cma-fixed": "cma", "random-search": "random", "tpe": "tpe", "gp": "gp"}  # fmt: skip
     assert all(not a.early_stopping.enabled for a in spec.protocol.ablation_arms)
-    assert (spec.render.profile, spec.render.profile_version, spec.render.observed_at) == ("fast", 2, "robosuite")
+    assert (spec.render.profile, spec.render.profile_version, spec.render.observed_at) == ("fast", 3, "robosuite")
     plan = Campaign(spec).plan()
     arms = {row: plan.most[row].episodes for row in plan.most if row.startswith("optimized@")}
     assert arms == {f"optimized@{a}": 3 * 6 * 10 for a in ("cma-fixed", "random-search", "tpe", "gp")}

@@ -58,8 +58,8 @@ def pin_as_recorded(folder: Path) -> None:
             section = json.loads((folder / name).read_text())
             for key in path:
                 section = section[key]
-        except (OSError, ValueError, KeyError, TypeError):
-            continue
+        except (OSError, ValueError, KeyError, TypeError, RecursionError):
+            continue  # what verify itself reports, in its own words
         if isinstance(section, dict):
             pin_if(profile_pinned(section))
             return
