@@ -5,8 +5,11 @@
 # Version 2 (2026-12-21): the stock profile's version 2, under which a clean
 # episode is stock LIBERO's frame for frame (observed at robosuite's instant,
 # boxes of 4x4 quads); version 1 observed one physics substep later.
+# Version 3 (2026-12-22): the stock profile's version 3: sRGB mipmaps computed
+# on the CPU and the numerics pinned, so the result replays and re-runs bit for
+# bit on any x86-64-v3 CPU.
 name: eva-libero-lite-clean
-version: 2
+version: 3
 seed: 20261214
 description: >
   LIBERO-Object, all 10 tasks, 20 init states each, clean scenes only.
@@ -14,7 +17,6 @@ description: >
 render:
   backend: egl
   antialias: false        # as eva-libero-lite and the demonstrations
-  profile_version: 2      # the version its committed result was recorded under
 
 suites:
   libero_object:

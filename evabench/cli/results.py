@@ -43,6 +43,7 @@ def cmd_add_result(args: argparse.Namespace) -> int:
     from evabench.leaderboard.results import add_result, check_filable
 
     coverage = check_filable(args.run, args.partial, args.spec)  # before re-running anything
+    pin_as_recorded(args.run)
     report = verify_run(args.run, args.sample, spec_path=args.spec, submission_path=args.submission)
     print_report(report, args.run)
     if not report.ok:

@@ -283,6 +283,7 @@ def policy_files(
         "r": _policy_view(result, block),
         "spec": spec_heading(spec),
         "p": summary["provenance"],
+        "numbers": _numbers(summary["provenance"]),
         "block": block,
         "columns": columns,
         "tasks": tasks,
@@ -377,6 +378,18 @@ def _task_table(frame) -> tuple[list[dict], list[tuple[str, str, str]]]:
         if (condition, phase) in present
     ]
     return tasks, columns
+
+
+def _numbers(provenance: dict[str, Any]) -> str:
+    """Where the result's bits hold (numerics.numbers_class), for a reader: every session's class."""
+    from evabench.numerics import numbers_class
+
+    sessions = [s for s in (provenance, *provenance.get("sessions", [])) if s.get("machine")]
+    classes = list(dict.fromkeys(numbers_class(s) for s in sessions))
+    if all(c and c.startswith("any x86-64-v3 CPU") for c in classes):
+        return f"the same bits on {' and on '.join(classes)}"
+    recorded = " and ".join(str(c) for c in classes)
+    return f"the same bits on the CPU model that recorded it ({recorded}); elsewhere, the same outcomes"
 
 
 def _policy_view(result: Result, block: agg.Block) -> dict[str, Any]:

@@ -428,3 +428,22 @@ def test_the_committed_leaderboard_builds_with_every_result_accepted(tmp_path):
     assert {"eva-libero-lite-clean/visuomotor", "eva-libero-lite/oracle", "eva-libero-lite/visuomotor",
             "eva-libero-lite-fast/visuomotor"} <= accepted  # fmt: skip
     assert (tmp_path / "site" / "policies" / "eva-libero-lite-clean" / "visuomotor.html").is_file()
+
+
+def test_a_policy_page_says_where_its_bits_hold(site):
+    """A pinned result's bits hold on any x86-64-v3 CPU with the same libraries; an unpinned one's only on the CPU
+    model that recorded it (evabench.numerics:numbers_class)."""
+    from evabench.leaderboard.build import _numbers
+    from evabench.numerics import PINS
+
+    out, _ = site
+    page = (out / "policies" / "tiny" / "good.html").read_text()
+    assert re.search(r'<th scope="row">Numbers</th><td>the same bits on ', page)
+    cpu = {"vendor": "GenuineIntel", "model": "Xeon", "features": ["avx2", "fma"]}
+    pinned = {"machine": {"cpu": "Xeon [avx2 fma]", "class": {"cpu": cpu, "pins": PINS, "openblas": "Haswell"}},
+              "gl": {"renderer": "llvmpipe", "version": "Mesa 22"}}  # fmt: skip
+    assert _numbers(pinned).startswith("the same bits on any x86-64-v3 CPU, pinned (OpenBLAS Haswell; llvmpipe")
+    unpinned = {"machine": {"cpu": "Xeon [avx2 fma]", "class": {"cpu": cpu, "pins": {}, "openblas": "Haswell"}}}
+    assert _numbers(unpinned) == (
+        "the same bits on the CPU model that recorded it (Xeon [avx2 fma]); elsewhere, the same outcomes"
+    )
