@@ -147,6 +147,7 @@ def test_every_session_of_a_run_is_recorded_and_a_resume_on_another_cpu_model_is
 ):
     from evabench.audit.verify import verify_run
     from evabench.harness import summary as summaries
+    from evabench.numerics import numbers_class
 
     here = summaries.cpu_model()
     fresh = json.loads((reference / "summary.json").read_text())["provenance"]
@@ -157,6 +158,8 @@ def test_every_session_of_a_run_is_recorded_and_a_resume_on_another_cpu_model_is
     # Begun on another machine (its CPU model is all that tells it apart here), killed after 5 episodes ...
     out = tmp_path / "moved"
     monkeypatch.setattr(summaries, "cpu_model", lambda: "Some Other CPU Model")
+    unpinned = {**summaries.platform_class(), "pins": {}}  # a machine whose numbers are its CPU model's own
+    monkeypatch.setattr(summaries, "platform_class", lambda: unpinned)
     run_benchmark(TINY, GOOD, out, only="variation=patch")
     monkeypatch.undo()
     (out / "summary.json").unlink()
@@ -166,8 +169,9 @@ def test_every_session_of_a_run_is_recorded_and_a_resume_on_another_cpu_model_is
     capsys.readouterr()
     summary = run_benchmark(TINY, GOOD, out, only="variation=patch", resume=True)
     warning = capsys.readouterr().err
-    assert "recorded so far on 'Some Other CPU Model'" in warning and f"this machine is {here!r}" in warning
     first, second = summary["provenance"]["sessions"]
+    assert "recorded so far on 'Some Other CPU Model'" in warning
+    assert f"this machine is {numbers_class(second)!r}" in warning  # its CPU model, or the pinned class
     assert (first["machine"]["cpu"], first["episodes_before"]) == ("Some Other CPU Model", 0)
     assert (second["machine"]["cpu"], second["episodes_before"]) == (here, 5)
     assert summary["provenance"]["machine"]["cpu"] == here  # the rest of the provenance is the last session's

@@ -191,15 +191,16 @@ def test_the_run_records_the_gl_renderer_and_verify_names_a_different_one(finish
 
 
 def recorded_on(run, cpu):
+    """The run's record made to say it ran on another machine, unpinned: its numbers class is that CPU model."""
     summary = json.loads((run / "summary.json").read_text())
-    summary["provenance"]["machine"]["cpu"] = cpu  # provenance is outside the digest, as the GL strings are
+    machine = summary["provenance"]["machine"]  # provenance is outside the digest, as the GL strings are
+    machine["cpu"], machine["class"] = cpu, {**machine["class"], "pins": {}}
     (run / "summary.json").write_text(json.dumps(summary))
 
 
 @pytest.mark.slow
 def test_a_run_recorded_on_another_cpu_model_is_named_and_compared_by_outcome(finished, copy, tmp_path, capsys):
-    from evabench.audit.verify import print_report
-    from evabench.harness.summary import cpu_model
+    from evabench.audit.verify import here_class, print_report
 
     here = verify_run(finished, 2)
     assert here.recorded_cpu is None and not [w for w in here.warnings if w.startswith("CPU")]
@@ -208,7 +209,7 @@ def test_a_run_recorded_on_another_cpu_model_is_named_and_compared_by_outcome(fi
     report = verify_run(copy, 3)
     assert report.recorded_cpu == "Some Other CPU Model"
     [warning] = [w for w in report.warnings if w.startswith("CPU")]
-    assert "'Some Other CPU Model'" in warning and f"'{cpu_model()}'" in warning
+    assert "'Some Other CPU Model'" in warning and f"'{here_class()}'" in warning
     assert report.ok  # the same episodes still agree bit for bit here
     assert report.verdict == "verified: 3 re-run with the policy, every one identical"
 
