@@ -117,7 +117,9 @@ def test_a_policy_that_fails_to_start_stops_the_run_in_the_same_line_on_every_ex
     for executor, workers in EXECUTORS:
         out = tmp_path / f"{executor}-{workers}"
         done = cli_run(sub, out, "--executor", executor, "--workers", str(workers))
-        assert (done.returncode, done.stderr) == (2, f"error: {loading.value}\n"), (executor, workers)
+        # one line, after the loading notice where the load took over LOADING_NOTICE_AFTER (a loaded machine)
+        stderr = done.stderr.removeprefix("loading policy 'broken' ...\n")
+        assert (done.returncode, stderr) == (2, f"error: {loading.value}\n"), (executor, workers, done.stderr)
         assert not out.exists()  # no episode, no run folder
 
 
