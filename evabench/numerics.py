@@ -80,8 +80,8 @@ def pin(*, may_restart: bool | None = None) -> None:
     when it is imported). A library that chose its kernels before, numpy's OpenBLAS at import, is asked
     which: where it chose other kernels than the pin's, the process starts itself again with the pins set,
     if `may_restart` (by default: where this process is the evabench command), else goes on unpinned, says
-    so in one line, and records its class as it is (a verifier then compares outcomes only). torch, where
-    loaded, is pinned by `pin_torch`."""
+    so in a RuntimeWarning, and records its class as it is (a verifier then compares outcomes only). torch,
+    where loaded, is pinned by `pin_torch`."""
     missing = [f for f in PINNED_FEATURES if f not in platform_class()["cpu"]["features"]]
     if missing:
         from evabench.errors import UserError
@@ -100,11 +100,14 @@ def pin(*, may_restart: bool | None = None) -> None:
         sys.stderr.flush()
         os.execv(sys.executable, [sys.executable, *sys.orig_argv[1:]])
     if late:
-        _LATE[:] = late
-        print(
-            f"warning: {', '.join(late)} chose kernels before the pins, so this process's numbers are its CPU's own "
-            "(its children's are pinned); start it with " + " ".join(f"{k}='{v}'" for k, v in PINS.items()),
-            file=sys.stderr,
+        import warnings
+
+        _LATE[:] = sorted(set(_LATE) | set(late))
+        warnings.warn(  # a Python warning: shown once where it is raised, and kept apart by test runners
+            f"{', '.join(late)} chose kernels before the pins, so this process's numbers are its CPU's own (its "
+            "children's are pinned); start it with " + " ".join(f"{k}='{v}'" for k, v in PINS.items()),
+            RuntimeWarning,
+            stacklevel=2,
         )
         return
     _openblas_threads(int(PINS["OPENBLAS_NUM_THREADS"]))

@@ -54,7 +54,7 @@ def test_a_library_caller_pinned_after_numpy_chose_other_kernels_says_so_and_rec
     assert report["class"]["openblas"] == "Haswell" and err == ""
     report, err = _pin_and_report({**clean, "OPENBLAS_CORETYPE": "Sandybridge"})
     assert not report["pinned"] and report["class"]["late"] == ["OpenBLAS (Sandybridge)"]
-    assert err.startswith("warning: OpenBLAS (Sandybridge) chose kernels before the pins") and err.count("\n") == 1
+    assert "RuntimeWarning: OpenBLAS (Sandybridge) chose kernels before the pins" in err
 
 
 @pytest.mark.slow
