@@ -48,11 +48,11 @@ def _pin_and_report(env):
 
 
 def test_a_library_caller_pinned_after_numpy_chose_other_kernels_says_so_and_records_it():
-    clean = {k: v for k, v in os.environ.items() if k not in PINS}
-    report, err = _pin_and_report(clean)
+    started_pinned = {**{k: v for k, v in os.environ.items() if k not in PINS}, **PINS}  # as the command restarts
+    report, err = _pin_and_report(started_pinned)
     assert report["pinned"] and report["class"]["pins"] == PINS and "late" not in report["class"], err
     assert report["class"]["openblas"] == "Haswell" and err == ""
-    report, err = _pin_and_report({**clean, "OPENBLAS_CORETYPE": "Sandybridge"})
+    report, err = _pin_and_report({**started_pinned, "OPENBLAS_CORETYPE": "Sandybridge"})
     assert not report["pinned"] and report["class"]["late"] == ["OpenBLAS (Sandybridge)"]
     assert "RuntimeWarning: OpenBLAS (Sandybridge) chose kernels before the pins" in err
 
