@@ -252,6 +252,17 @@ class SequentialSettings:
 
 
 @dataclass(frozen=True)
+class FeasibilitySettings:
+    """Feasibility inside the search (evabench.harness.feasible): after every failed episode with a variation,
+    the privileged oracle runs at the same configuration, and the failure counts (in the objective, and in
+    Best (feasible)) only where the oracle succeeds there."""
+
+    oracle: str = "scripted"
+    """Which oracle (evabench.harness.feasible.ORACLES): 'scripted', evabench's privileged scripted expert
+    (evabench.policies.oracle, the policy of submissions/oracle), which observes no camera."""
+
+
+@dataclass(frozen=True)
 class Arm:
     """A search run beside the spec's own for an ablation: the protocol's optimizer and early stopping with
     some settings changed. Each arm searches every (task, variation) the spec does, from the same clean
@@ -301,6 +312,9 @@ class Protocol:
     sequential: SequentialSettings | None = None
     """When set, the phases it names stop a task's episodes once its failure rate is decided; None: every
     planned episode runs."""
+    feasibility: FeasibilitySettings | None = None
+    """When set, a failure counts only where the oracle succeeds at the same configuration; None: every
+    failure counts, and no oracle runs."""
 
     def searches(self) -> tuple[tuple[str | None, OptimizerSettings, EarlyStopping], ...]:
         """(arm name or None for the spec's own, optimizer, early stopping) of every search per (task, variation)."""
@@ -353,7 +367,7 @@ def _drop_later_defaults(protocol: dict[str, Any]) -> None:
     specs from before them keep their hashes (the ablation arms' own settings are all kept)."""
     if protocol["optimized"]["adapt_sigma"]:
         del protocol["optimized"]["adapt_sigma"]
-    for name, default in (("ablation_arms", []), ("ablation_top_k", 0), ("sequential", None)):
+    for name, default in (("ablation_arms", []), ("ablation_top_k", 0), ("sequential", None), ("feasibility", None)):
         if protocol[name] == default:
             del protocol[name]
 
@@ -562,6 +576,7 @@ class _Builder:
                 f"which re-run the top configurations (got {top_k})",
             )
         sequential = self.sequential(body, suites) if "sequential" in body else None
+        feasibility = self.feasibility(body) if "feasibility" in body else None
         return Protocol(
             clean=body.get("clean", {}).get("enabled", True),
             wait_steps=body.get("wait_steps", 10),
@@ -575,7 +590,17 @@ class _Builder:
             ablation_arms=arms,
             ablation_top_k=top_k,
             sequential=sequential,
+            feasibility=feasibility,
         )
+
+    def feasibility(self, body: dict[str, Any]) -> FeasibilitySettings:
+        """The oracle check `body['feasibility']` sets (its oracle named by the schema): only for a spec that
+        searches, since the oracle runs where a variation is applied."""
+        settings = FeasibilitySettings(**body["feasibility"])
+        if not self.raw["variations"]:
+            self.problem(["protocol", "feasibility"], "the spec has no variations, so no episode is searched and "
+                         f"the oracle would never run (got oracle {settings.oracle})")  # fmt: skip
+        return settings
 
     def sequential(self, body: dict[str, Any], suites: tuple[SuiteSettings, ...]) -> SequentialSettings:
         """The stopping rule `body['sequential']` sets: every phase it names must run (clean only without

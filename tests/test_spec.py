@@ -353,6 +353,56 @@ def test_a_bad_sequential_rule_names_its_field(spec_writer, rule, message):
     assert any(line.startswith(f"smoke.yaml: {message}") for line in lines), lines
 
 
+def feasibility(**settings):
+    """An edit giving the smoke spec a feasibility check inside its search (`settings`)."""
+
+    def edit(raw):
+        raw["protocol"]["feasibility"] = settings
+
+    return edit
+
+
+def test_a_feasibility_check_is_filled_in_and_hashed_only_where_set(spec_writer, smoke_spec):
+    checked = load_spec(spec_writer(feasibility(), "checked.yaml"))
+    assert checked.protocol.feasibility.oracle == "scripted"
+    assert smoke_spec.protocol.feasibility is None and "feasibility" not in smoke_spec.to_dict()["protocol"]
+    assert checked.to_dict()["protocol"]["feasibility"] == {"oracle": "scripted"}
+    assert checked.hash != smoke_spec.hash
+    assert load_spec(spec_writer(feasibility(oracle="scripted"), "written.yaml")).hash == checked.hash
+    unchanged = load_spec(spec_writer(lambda raw: None, "unchanged.yaml"))
+    assert unchanged.hash == smoke_spec.hash  # absent: the spec as it was
+
+
+def test_every_oracle_a_spec_may_name_is_one_evabench_has():
+    from evabench.harness.feasible import ORACLES
+    from evabench.validation import load_schema
+
+    schema = load_schema("spec.schema.json")["properties"]["protocol"]["properties"]["feasibility"]
+    assert schema["properties"]["oracle"]["enum"] == list(ORACLES)
+
+
+@pytest.mark.parametrize(
+    ("settings", "message"),
+    [
+        ({"oracle": "human"}, "protocol.feasibility.oracle: must be one of scripted (got 'human')"),
+        ({"oracles": "scripted"}, "protocol.feasibility.oracles: unknown key; did you mean 'oracle'?"),
+    ],
+)  # fmt: skip
+def test_a_bad_feasibility_check_names_its_field(spec_writer, settings, message):
+    assert one_problem(spec_writer, feasibility(**settings)) == f"smoke.yaml: {message}"
+
+
+def test_a_feasibility_check_needs_a_search(tmp_path):
+    raw = yaml.safe_load((SPECS / "eva-libero-lite-clean.yaml").read_text())
+    raw["protocol"]["feasibility"] = {}
+    path = tmp_path / "clean.yaml"
+    path.write_text(yaml.safe_dump(raw))
+    assert problems(path) == [
+        "clean.yaml: protocol.feasibility: the spec has no variations, so no episode is searched and the oracle "
+        "would never run (got oracle scripted)"
+    ]
+
+
 def test_a_clean_only_spec_may_stop_its_clean_phase_and_nothing_else(tmp_path):
     raw = yaml.safe_load((SPECS / "eva-libero-lite-clean.yaml").read_text())
     path = tmp_path / "clean.yaml"
