@@ -32,10 +32,10 @@ from evabench.errors import UserError
 from evabench.files import write_atomic
 from evabench.harness import records as rec
 from evabench.harness import signals
+from evabench.harness.feasible import ERRORED, FEASIBLE, INFEASIBLE
 
 LABELS_FILE = "feasibility.jsonl"
 LABEL_SCHEMA = "evabench.feasibility/1"
-FEASIBLE, INFEASIBLE, ERRORED = "feasible", "infeasible", "errored"
 DEFAULT_ORACLE = Path("submissions/oracle")
 
 
@@ -405,6 +405,31 @@ def rerun_sample(run: Path, spec, summary: dict[str, Any], records: list[dict[st
     finally:
         worker.close()
     return rows, []
+
+
+def rerun_in_search(worker, spec, records: list[dict[str, Any]], n: int, seed: int, *,
+                    outcome_only: bool = False) -> list[dict[str, Any]]:  # fmt: skip
+    """Up to `n` of the oracle outcomes a run recorded inside its search (protocol.feasibility;
+    evabench.harness.feasible), drawn reproducibly for `seed`, run again by the spec's oracle on `worker`'s
+    scenes (a work.Worker of the run's spec) at each record's configuration, as the run ran them; rows as
+    rerun_sample's, comparing outcome, steps and action hash (`outcome_only`: the outcome alone)."""
+    from evabench.harness.feasible import NOT_RUN, entry, label
+    from evabench.harness.work import job_from
+    from evabench.seeding import derive_rng
+
+    ran = sorted((r for r in records if r.get("oracle") and r["oracle"]["error"] != NOT_RUN), key=lambda r: r["key"])
+    if n <= 0 or not ran:
+        return []
+    order = derive_rng(seed, "verify-oracle").permutation(len(ran))[:n]
+    rows = []
+    for record in (ran[i] for i in sorted(order)):
+        outcome = worker.run_oracle(job_from(record, spec))
+        again = {k: v for k, v in entry(outcome).items() if k != "error"}
+        same = {k: again[k] == record["oracle"][k] for k in again}
+        now = label(dict(record, oracle=again | {"error": outcome.error}))
+        agree = now == label(record) and (outcome_only or all(same.values()))
+        rows.append({"key": record["key"], "label": label(record), "now": now, "same": same, "agree": agree})
+    return rows
 
 
 def _rerun(jobs, failures, config, workers: int, oracle: dict[str, str], write) -> None:

@@ -46,7 +46,8 @@ class Replayed:
     """Why a record was not replayed, or how its actions were read."""
     problems: list[str] = field(default_factory=list)
     """What in the record cannot be so on any machine: actions that are not the ones its hash names, an
-    episode that stopped early with no error, an objective that is not its actions' and outcome's."""
+    episode that stopped early with no error, an objective that is not its actions' and outcome's (and, under a
+    feasibility check, its oracle's label's)."""
     success: bool | None = None
     """Whether the replayed actions reached the goal (at their last step; earlier is an outcome difference)."""
     steps: int | None = None
@@ -157,9 +158,12 @@ def replay_record(scene, record: dict[str, Any], spec, reference: np.ndarray | N
     else:  # the replay ended elsewhere, so the points sample other steps
         out.path_mm = None
     if record["phase"] != "clean" and record["objective"] is not None and reference is not None:
+        from evabench.harness.feasible import feasible
+
         suite = spec.suite(record["suite"])
         again = objective(reference, actions, not record["success"],
-                          spec.protocol.failure_weight(suite.max_steps), suite.max_steps)  # fmt: skip
+                          spec.protocol.failure_weight(suite.max_steps), suite.max_steps,
+                          feasible(record))  # fmt: skip
         if not _same_json(again.as_dict(), record["objective"]):
             out.problems.append("its objective is not the one its actions and outcome give")
     return out

@@ -4,7 +4,8 @@ Two kinds of check. Integrity, over everything: each record's schema and
 digest, the summary's schema, its digest over all records, its spec hash
 against the spec file, and its aggregates and search logs recomputed from the
 records (the drivers replay the records, so the CMA-ES logs are rebuilt too),
-and the feasibility labels where the run has them (feasibility.check_labels).
+and the feasibility labels where the run has them (feasibility.check_labels), and
+under a spec's feasibility check every record's oracle entry (feasible.problems).
 Reproduction, on a sample: N recorded episodes, drawn deterministically from
 every phase, are run again from their records alone and compared: success,
 steps, the action-sequence hash and the end-effector path. For a policy that
@@ -12,7 +13,8 @@ declares itself stochastic only outcomes are compared, against a tolerance;
 for a run recorded on another CPU model only outcomes are compared too, every
 one of them (llvmpipe and torch compute differently there, so the actions
 differ in their last digits and the paths drift), and verify says so.
-Up to N feasibility labels are re-run by their oracle too (feasibility.rerun_sample).
+Up to N feasibility labels are re-run by their oracle too (feasibility.rerun_sample), and
+up to N of the oracle outcomes a feasibility-checked search recorded (feasibility.rerun_in_search).
 
 Replay (`--replay`, evabench.audit.replay): every episode's recorded actions are
 stepped again with no policy and no rendering, so a result is checked where
@@ -53,7 +55,7 @@ class VerifyReport:
     warnings: list[str] = field(default_factory=list)
     rows: list[dict[str, Any]] = field(default_factory=list)
     label_rows: list[dict[str, Any]] = field(default_factory=list)
-    """Feasibility labels re-run by the oracle (feasibility.rerun_sample)."""
+    """Feasibility labels re-run by the oracle (feasibility.rerun_sample, and rerun_in_search)."""
     seconds_per_episode: float | None = None
     stochastic: bool = False
     recorded_cpu: str | None = None
@@ -122,6 +124,7 @@ class _Replay:
 
 def check_integrity(run: Path, spec, submission, summary, manifest, records) -> list[str]:
     from evabench.audit.feasibility import check_labels
+    from evabench.harness.feasible import problems as oracle_problems
     from evabench.harness.run import Campaign, Selection
     from evabench.harness.summary import records_digest, summarize
 
@@ -142,6 +145,7 @@ def check_integrity(run: Path, spec, submission, summary, manifest, records) -> 
     if summary["episodes"] != len(records):
         problems.append(f"summary.json: says {summary['episodes']} episodes, episodes.jsonl holds {len(records)}")
     problems += check_sequential(spec, manifest, summary, records)
+    problems += oracle_problems(records, spec.protocol.feasibility is not None)
     campaign = Campaign(spec, Selection.parse(manifest.get("only"), spec), done={r["key"]: r for r in records})
     try:
         replayed = campaign.run(_Replay(), lambda r: None)
@@ -349,7 +353,7 @@ def verify_run(
     workers: int | None = None,
 ) -> VerifyReport:
     """Check a run folder: integrity always; every episode replayed with `replay`; n re-run with the policy."""
-    from evabench.audit.feasibility import rerun_sample
+    from evabench.audit.feasibility import rerun_in_search, rerun_sample
     from evabench.harness.work import Worker, WorkerConfig, job_from
     from evabench.spec import load_spec
     from evabench.submission import load_submission
@@ -413,8 +417,13 @@ def verify_run(
                 agree, why = True, f"timed out when recorded ({record['error']}), not when re-run"
             report.rows.append({"key": record["key"], "recorded": record, "again": again, "same": same, "agree": agree,
                                 "why": why})  # fmt: skip
+        searched = rerun_in_search(worker, spec, records, n, seed, outcome_only=report.recorded_cpu is not None)
     finally:
         worker.close()
+    for row in searched:
+        if not row["agree"]:
+            report.problems.append(f"episodes.jsonl: {row['key']}: its oracle outcome ({row['label']}) is not what the "
+                                   f"oracle does at its configuration now ({row['now']})")  # fmt: skip
     report.flips["re-run"] = [(row["recorded"]["success"], row["again"]["success"]) for row in report.rows
                               if not row["same"]["success"]]  # fmt: skip
     report.seconds_per_episode = (time.perf_counter() - began) / max(1, len(report.rows))
@@ -422,6 +431,7 @@ def verify_run(
     # run's sessions is another CPU's, so may the labelling's have been.
     report.label_rows, warnings = rerun_sample(run, spec, summary, records, n, seed,
                                                outcome_only=report.recorded_cpu is not None)  # fmt: skip
+    report.label_rows += searched
     report.warnings += warnings
     return report
 

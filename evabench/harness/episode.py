@@ -99,6 +99,8 @@ class _Running:
     max_steps: int
     execute_steps: int | None
     privileged: bool
+    draws: bool
+    """Whether the policy observes a camera (the oracle in a policy's scene does not: nothing is drawn)."""
     actions: list[np.ndarray] = field(default_factory=list)
     eef: list[np.ndarray] = field(default_factory=list)
     states: list[str] = field(default_factory=list)
@@ -114,7 +116,8 @@ class _Running:
         start = scene.reset(init_index, variation, params)
         scene.settle(wait_steps)
         interface = policy.interface
-        episode = cls(scene, task, start, max_steps, interface.execute_steps, interface.privileged)
+        episode = cls(scene, task, start, max_steps, interface.execute_steps, interface.privileged,
+                      bool(interface.cameras))  # fmt: skip
         episode.eef.append(scene.proprio()["eef_pos"])
         episode.states.append(scene.state_digest())
         return episode
@@ -130,7 +133,7 @@ class _Running:
 
     def observe(self):
         """The observation handed to the policy now, its digest noted."""
-        observation = self.scene.observe(privileged=self.privileged)
+        observation = self.scene.observe(privileged=self.privileged, images=self.draws)
         self.seen.append(rec.observation_digest(observation))
         self.seen_at.append(len(self.actions))
         return observation

@@ -20,7 +20,7 @@ import numpy as np
 RECORD_SCHEMA = "evabench.episode/1"
 SUMMARY_SCHEMA = "evabench.summary/1"
 #: Fields that differ between two runs of the same episode and are left out of comparisons.
-TIMING_FIELDS = ("wall_seconds", "act_seconds")
+TIMING_FIELDS = ("wall_seconds", "act_seconds", "oracle_seconds")
 TRAJECTORY_POINTS = 50
 
 

@@ -13,6 +13,9 @@ them advance together, so an executor with several workers is kept busy.
 Every random draw comes from the spec's seed and the episode's identity. Under
 a spec's sequential rule, the phases it names yield a task's episodes up to one
 look at a time, in plan order, and end once the outcomes so far decide them.
+Under its feasibility check, every episode with a variation asks its worker to
+run the oracle there if it fails, and only feasible failures score as failures
+(evabench.harness.feasible).
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from evabench.errors import UserError
+from evabench.harness import feasible as feas
 from evabench.harness import records as rec
 from evabench.harness import signals
 from evabench.harness.console import Progress, StatusLine
@@ -192,6 +196,7 @@ class Campaign:
             seed=derive_seed(self.spec.seed, "episode", key), max_steps=suite.max_steps,
             wait_steps=self.spec.protocol.wait_steps,
             generation=generation, candidate=candidate, z=z, params=params, arm=arm,
+            oracle=z is not None and self.spec.protocol.feasibility is not None,
         )  # fmt: skip
 
     # --- drivers ----------------------------------------------------------
@@ -330,7 +335,7 @@ class Campaign:
 
     def _generation_entry(self, g, dist, space, results) -> dict[str, Any]:
         values = [r["objective"]["value"] for r in results]
-        return {
+        entry = {
             "generation": g,
             "sampled_from": self._distribution_entry(dist, space) if dist is not None else None,  # random search: none
             "fitness_median": float(np.median(values)),
@@ -338,6 +343,9 @@ class Campaign:
             "failures": sum(1 for r in results if not r["success"]),
             "candidates": len(results),
         }
+        if self.spec.protocol.feasibility is not None:
+            entry["feasible_failures"] = sum(1 for r in results if feas.counts(r))
+        return entry
 
     # --- running ----------------------------------------------------------
 
@@ -376,11 +384,16 @@ class Campaign:
         }
         if job.arm is not None:  # only then: the records of specs without arms keep their digests
             record["arm"] = job.arm
+        if job.oracle:  # likewise: only under a feasibility check
+            ran = outcome.oracle is not None
+            record["oracle"] = None if outcome.success else feas.entry(outcome.oracle)
+            record["oracle_seconds"] = round(outcome.oracle.wall_seconds, 3) if ran else 0.0
         if job.phase != "clean":
             suite = self.spec.suite(job.suite)
             reference = self.references[(job.suite, job.task, job.init)]
             terms = objective(reference, outcome.actions, not outcome.success,
-                              self.spec.protocol.failure_weight(suite.max_steps), suite.max_steps)  # fmt: skip
+                              self.spec.protocol.failure_weight(suite.max_steps), suite.max_steps,
+                              feas.feasible(record))  # fmt: skip
             record["objective"] = terms.as_dict()
         return rec.seal(record)
 

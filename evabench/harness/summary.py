@@ -2,7 +2,8 @@
 
 Under a spec's sequential rule, a covered phase's task rates carry the 95% confidence sequence (valid at
 whatever count the rule stopped at) and its suite rates weigh tasks equally; `sequential` says per task and
-phase how many episodes ran and why they stopped.
+phase how many episodes ran and why they stopped. Under its feasibility check, every Random, Best and Top
+rate also has `feasible`: the failures by the oracle's label, and the rate counting feasible ones only.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from evabench import __version__
+from evabench.harness import feasible as feas
 from evabench.harness import records as rec
 from evabench.harness import sequential as seq
 from evabench.numerics import cpu_model, gpu, platform_class
@@ -36,6 +38,7 @@ def summarize(records: list[dict[str, Any]], spec, submission, logs, provenance:
         by[(r["suite"], r["task"], r["variation"], r["phase"])].append(r)
     sequential = spec.protocol.sequential
     covered = set(sequential.phases) if sequential else set()
+    checked = spec.protocol.feasibility is not None
     suites = {}
     for s in spec.suites:
         clean = by[(s.name, None, "clean")]
@@ -43,7 +46,7 @@ def summarize(records: list[dict[str, Any]], spec, submission, logs, provenance:
             continue
         entry = {"clean": suite_rate(clean, "clean" in covered), "variations": {}, "tasks": {}}
         for kind in spec.variations:
-            phases = {p: suite_rate(by[(s.name, kind, p)], p in covered) for p in ("random", "best")
+            phases = {p: suite_rate(by[(s.name, kind, p)], p in covered, checked) for p in ("random", "best")
                       if by[(s.name, kind, p)]}  # fmt: skip
             if phases:
                 entry["variations"][kind] = phases
@@ -53,7 +56,7 @@ def summarize(records: list[dict[str, Any]], spec, submission, logs, provenance:
                 continue
             task_entry = {"clean": task_rate(task_clean, "clean" in covered)}
             for kind in spec.variations:
-                phases = {p: task_rate(by[(s.name, t, kind, p)], p in covered) for p in ("random", "best")
+                phases = {p: task_rate(by[(s.name, t, kind, p)], p in covered, checked) for p in ("random", "best")
                           if by[(s.name, t, kind, p)]}  # fmt: skip
                 if phases:
                     task_entry[kind] = phases
@@ -83,22 +86,27 @@ def summarize(records: list[dict[str, Any]], spec, submission, logs, provenance:
     return out
 
 
-def task_rate(records: list[dict[str, Any]], sequential: bool = False) -> dict[str, Any]:
+def task_rate(records: list[dict[str, Any]], sequential: bool = False, feasibility: bool = False) -> dict[str, Any]:
     """A task's failure rate (records.rate); in a phase the sequential rule stops, its interval is the 95%
     confidence sequence, which holds at the count the rule stopped at (a Wilson interval looked at after every
-    block would not)."""
+    block would not). Under a feasibility check, with `feasible` (feasible_entry)."""
     out = rec.rate(records)
     if sequential:
         out["ci95"] = list(seq.confidence_sequence(out["failures"], out["episodes"], 0.05))
+    if feasibility:
+        out["feasible"] = feasible_entry(records, lambda rs: task_rate(rs, sequential))
     return out
 
 
-def suite_rate(records: list[dict[str, Any]], sequential: bool = False) -> dict[str, Any]:
+def suite_rate(records: list[dict[str, Any]], sequential: bool = False, feasibility: bool = False) -> dict[str, Any]:
     """A suite's failure rate over its tasks' episodes (records.rate). In a phase the sequential rule stops,
     tasks ran different counts, so they weigh equally (`weighting: tasks`): the mean of the task rates, with the
     Wilson interval at the effective count T^2 / sum(1 / n_t) of T tasks of n_t episodes, which is the pooled
-    rate and interval when every task ran as many. The counts are the episodes' own."""
+    rate and interval when every task ran as many. The counts are the episodes' own. Under a feasibility check,
+    with `feasible` (feasible_entry)."""
     out = rec.rate(records)
+    if feasibility:
+        out["feasible"] = feasible_entry(records, lambda rs: suite_rate(rs, sequential))
     if not sequential or not records:
         return out
     tasks: dict[int, list[bool]] = defaultdict(list)
@@ -107,6 +115,15 @@ def suite_rate(records: list[dict[str, Any]], sequential: bool = False) -> dict[
     mean = sum(sum(failed) / len(failed) for failed in tasks.values()) / len(tasks)
     effective = len(tasks) ** 2 / sum(1 / len(failed) for failed in tasks.values())
     return out | {"failure_rate": mean, "ci95": list(rec.wilson(mean * effective, effective)), "weighting": "tasks"}
+
+
+def feasible_entry(records: list[dict[str, Any]], rated) -> dict[str, Any]:
+    """A phase's `feasible`: its failures by the oracle's label (feasible.rate), and the failure rate counting
+    feasible failures only with its interval as `rated` forms the phase's own (Wilson; under a sequential rule
+    a task's confidence sequence, a suite's equal weights), from the records with only those failures kept."""
+    entry = feas.rate(records)
+    again = rated([dict(r, success=not feas.counts(r)) for r in records])
+    return entry | {k: again[k] for k in ("failure_rate", "ci95", "weighting") if k in again}
 
 
 def sequential_section(records: list[dict[str, Any]], spec) -> dict[str, Any]:
@@ -168,10 +185,14 @@ def arms_table(records: list[dict[str, Any]], spec, logs) -> dict[str, Any]:
     - `generations`, `stopped_early`: per task, generations run and whether the plateau rule ended them;
     - `first_failure`: per task, how many candidate episodes it took to the first failed one (None: none);
     - `wall_seconds`: the episodes' own wall time summed (search, Best and Top; not the pool's wall clock).
+
+    Under a feasibility check the rates have `feasible` (feasible_entry), `first_feasible_failure` counts
+    candidates to the first feasible failure, and `oracle_seconds` sums the oracle's episodes.
     """
     from evabench.spec import METHOD
 
     names = [METHOD, *(a.name for a in spec.protocol.ablation_arms)]
+    checked = spec.protocol.feasibility is not None
     by: dict[tuple, list[dict]] = defaultdict(list)
     for r in records:
         if r["variation"] is not None and r["phase"] in ("optimized", "best", "top"):
@@ -185,23 +206,29 @@ def arms_table(records: list[dict[str, Any]], spec, logs) -> dict[str, Any]:
                     continue
                 searches = [g for g in logs if (g.suite, g.variation, g.arm or METHOD) == (s.name, kind, name)]
                 phase = {p: [r for r in mine if r["phase"] == p] for p in ("optimized", "best", "top")}
-                table.setdefault(s.name, {}).setdefault(kind, {})[name] = {
-                    "best": rec.rate(phase["best"]) if phase["best"] else None,
-                    "top": rec.rate(phase["top"]) if phase["top"] else None,
-                    "search": rec.rate(phase["optimized"]),
+                entry = table.setdefault(s.name, {}).setdefault(kind, {})[name] = {
+                    "best": suite_rate(phase["best"], feasibility=checked) if phase["best"] else None,
+                    "top": suite_rate(phase["top"], feasibility=checked) if phase["top"] else None,
+                    "search": suite_rate(phase["optimized"], feasibility=checked),
                     "episodes": len(phase["optimized"]),
                     "generations": {str(log.task): len(log.generations) for log in searches},
                     "stopped_early": {str(log.task): log.stopped_early_at is not None for log in searches},
                     "first_failure": {str(log.task): _first_failure(phase["optimized"], log.task) for log in searches},
                     "wall_seconds": round(sum(r["wall_seconds"] for r in mine), 1),
                 }
+                if checked:
+                    entry["first_feasible_failure"] = {
+                        str(log.task): _first_failure(phase["optimized"], log.task, feas.counts) for log in searches
+                    }
+                    entry["oracle_seconds"] = round(sum(r["oracle_seconds"] for r in mine), 1)
     return table
 
 
-def _first_failure(candidates: list[dict[str, Any]], task: int) -> int | None:
-    """Candidate episodes run, in the order the search asked for them, up to and including its first failure."""
+def _first_failure(candidates: list[dict[str, Any]], task: int, failed=lambda r: not r["success"]) -> int | None:
+    """Candidate episodes run, in the order the search asked for them, up to and including its first failure
+    (the first that `failed` says failed)."""
     ordered = sorted((r for r in candidates if r["task"] == task), key=lambda r: (r["generation"], r["candidate"]))
-    return next((i + 1 for i, r in enumerate(ordered) if not r["success"]), None)
+    return next((i + 1 for i, r in enumerate(ordered) if failed(r)), None)
 
 
 def records_digest(records: list[dict[str, Any]]) -> str:
@@ -274,7 +301,8 @@ def code_version() -> dict[str, Any]:
 
 
 def table(summary: dict[str, Any]) -> str:
-    """Per suite and variation: Clean, Random and Best failure rates with 95% intervals."""
+    """Per suite and variation: Clean, Random and Best failure rates with 95% intervals (and under a
+    feasibility check, Best (feasible): feasible failures only, as the search counted them)."""
 
     def cell(r):
         if not r:
@@ -282,17 +310,25 @@ def table(summary: dict[str, Any]) -> str:
         low, high = r["ci95"]
         return f"{100 * r['failure_rate']:5.1f}% [{100 * low:3.0f}-{100 * high:3.0f}] n={r['episodes']}"
 
-    lines = [f"{'suite':16s} {'variation':13s} {'Clean':>24s} {'Random':>24s} {'Best':>24s}"]
+    checked = any("feasible" in p for s in summary["suites"].values() for ph in s["variations"].values()
+                  for p in ph.values())  # fmt: skip
+    extra = f" {'Best (feasible)':>24s}" if checked else ""
+    lines = [f"{'suite':16s} {'variation':13s} {'Clean':>24s} {'Random':>24s} {'Best':>24s}{extra}"]
     for name, s in summary["suites"].items():
         lines.append(f"{name:16s} {'-':13s} {cell(s['clean']):>24s}")
         for kind, phases in s["variations"].items():
+            best = phases.get("best")
+            feasible = f" {cell(best and best.get('feasible')):>24s}" if checked else ""
             lines.append(f"{'':16s} {kind:13s} {'':>24s} {cell(phases.get('random')):>24s} "
-                         f"{cell(phases.get('best')):>24s}")  # fmt: skip
+                         f"{cell(best):>24s}{feasible}")  # fmt: skip
     errors = sum(
         r["errors"] for s in summary["suites"].values()
         for r in [s["clean"], *[p for ph in s["variations"].values() for p in ph.values()]]
     )  # fmt: skip
     lines.append(f"failure rate [95% Wilson interval]; errored episodes (counted as failures): {errors}")
+    if checked:
+        lines.append("Best (feasible): failures only where the oracle succeeded at the same configuration, as the "
+                     "search counted them (protocol.feasibility)")  # fmt: skip
     if "sequential" in summary:
         section = summary["sequential"]
         decided = sum(p["stopped"] == "decided" for p in section["phases"])

@@ -51,6 +51,9 @@ class EpisodeJob:
     """The same in physical units."""
     arm: str | None = None
     """The ablation arm whose search this episode is part of (None: the spec's own search, or no search)."""
+    oracle: bool = False
+    """Whether the worker runs the spec's oracle at this configuration after the episode, where it fails
+    (protocol.feasibility; evabench.harness.feasible)."""
 
     def run_on(self, worker: Worker) -> Outcome:
         return worker.run(self)
@@ -104,6 +107,8 @@ class Outcome:
     """A digest of each observation handed to the policy (EpisodeResult.observations)."""
     observation_steps: list[int] = field(default_factory=list)
     """The step of each act call (not recorded: where a re-run's inputs first differ)."""
+    oracle: Outcome | None = None
+    """The oracle's episode at the same configuration, where the job asked for it and the episode failed."""
 
     @classmethod
     def of(cls, result) -> Outcome:
@@ -164,6 +169,8 @@ class Worker:
         self.spec = load_spec(config.spec_path)
         self.submission = load_submission(config.submission_path)
         self.policy = self.submission.load_policy().policy
+        self._oracle: Any = None
+        """The spec's oracle (protocol.feasibility), loaded for the first job that asks for it."""
         if self.spec.render.pinned:  # the environment's pins came with the process; torch's are set here
             from evabench.numerics import pin_torch
 
@@ -209,26 +216,52 @@ class Worker:
         results = run_episodes_batched(scenes, self.policy, episodes, max_steps=[j.max_steps for j in jobs],
                                        call_timeout=self.submission.call_timeout,
                                        wait_steps=[j.wait_steps for j in jobs])  # fmt: skip
-        return [Outcome.of(r) for r in results]
+        outcomes = [Outcome.of(r) for r in results]
+        for job, outcome, copy in zip(jobs, outcomes, range(len(jobs)), strict=True):
+            self._check_feasible(job, outcome, copy)
+        return outcomes
 
     def run(self, job: EpisodeJob) -> Outcome:
+        outcome = self.episode(self.policy, self.submission.call_timeout, job)
+        self._check_feasible(job, outcome)
+        return outcome
+
+    def episode(self, policy: Any, call_timeout: float | None, job: EpisodeJob, copy: int = 0) -> Outcome:
+        """`policy`'s episode at the job's configuration, in this worker's scene of its task: the policy's own,
+        the oracle's after it (the same scene, reset the same way), or the oracle's alone, as `evabench
+        feasibility` and verify run it."""
         began = time.perf_counter()
         try:
-            scene = self.scene(job.suite, job.task)
+            scene = self.scene(job.suite, job.task, copy)
             result = run_episode(
                 scene,
-                self.policy,
+                policy,
                 task_context(job.suite, job.task, job.seed, episode=job.key),
                 job.init,
                 job.variation,
                 job.params,
                 max_steps=job.max_steps,
-                call_timeout=self.submission.call_timeout,
+                call_timeout=call_timeout,
                 wait_steps=job.wait_steps,
             )
         except Exception as exc:  # a scene fault: recorded, the run goes on
             return job.failed(f"episode failed: {last_line(exc)}", time.perf_counter() - began)
         return Outcome.of(result)
+
+    def run_oracle(self, job: EpisodeJob, copy: int = 0) -> Outcome:
+        """The spec's oracle's episode at the job's configuration (evabench.harness.feasible)."""
+        from evabench.harness.feasible import load_oracle
+
+        if self._oracle is None:
+            self._oracle = load_oracle(self.spec.protocol.feasibility.oracle)
+        return self.episode(self._oracle, None, job, copy)
+
+    def _check_feasible(self, job: EpisodeJob, outcome: Outcome, copy: int = 0) -> None:
+        """Where the job asks for it and its episode failed after starting, the oracle's episode there."""
+        from evabench.harness.feasible import started
+
+        if job.oracle and not outcome.success and started(outcome):
+            outcome.oracle = self.run_oracle(job, copy)
 
     def close(self) -> None:
         """Close the scenes, then the policy (its optional `close()`: connections, processes, memory)."""

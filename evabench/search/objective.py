@@ -3,7 +3,9 @@
 Alignment: step i of the perturbed episode is paired with step i of the clean
 episode from the same init state, for i up to the shorter of the two
 ('truncate'). Lambda exceeds twice the step limit, so any failure scores above
-any success whatever the cosine term.
+any success whatever the cosine term. Under a spec's feasibility check
+(evabench.harness.feasible), a failure the oracle could not avoid either is
+infeasible and scores -(step limit + 1), below every feasible candidate.
 """
 
 from __future__ import annotations
@@ -22,9 +24,20 @@ class ObjectiveTerms:
     value: float
     normalized: float
     """value / (failure_weight + max_steps): in about [-1/3, 1]; the plateau rule works on it."""
+    feasible: bool | None = None
+    """Under a feasibility check: whether the configuration was shown solvable (the policy succeeded, or the
+    oracle did); None without one (and then not in the record, whose digest stays as before)."""
 
     def as_dict(self) -> dict:
-        return asdict(self)
+        out = asdict(self)
+        if self.feasible is None:
+            del out["feasible"]
+        return out
+
+
+def infeasible_value(max_steps: int) -> float:
+    """The objective of an infeasible configuration: below every other (-sum cos is at least -max_steps)."""
+    return -float(max_steps + 1)
 
 
 def cosines(clean: np.ndarray, adv: np.ndarray) -> np.ndarray:
@@ -39,10 +52,14 @@ def cosines(clean: np.ndarray, adv: np.ndarray) -> np.ndarray:
 
 
 def objective(
-    clean_actions: np.ndarray, adv_actions: np.ndarray, failed: bool, failure_weight: float, max_steps: int
-) -> ObjectiveTerms:
+    clean_actions: np.ndarray, adv_actions: np.ndarray, failed: bool, failure_weight: float, max_steps: int,
+    feasible: bool | None = None,
+) -> ObjectiveTerms:  # fmt: skip
+    """The terms of one episode; `feasible` (under a feasibility check) False scores it infeasible_value."""
     cos = cosines(clean_actions, adv_actions)
     value = -float(cos.sum()) + failure_weight * float(failed)
+    if feasible is False:
+        value = infeasible_value(max_steps)
     return ObjectiveTerms(
         cosine_sum=float(cos.sum()),
         aligned_steps=int(len(cos)),
@@ -50,4 +67,5 @@ def objective(
         failure_weight=float(failure_weight),
         value=value,
         normalized=value / (failure_weight + max_steps),
+        feasible=feasible,
     )

@@ -397,14 +397,15 @@ class LiberoScene:
     def success(self) -> bool:
         return bool(self.env._check_success())
 
-    def observe(self, *, privileged: bool = False) -> Observation:
+    def observe(self, *, privileged: bool = False, images: bool = True) -> Observation:
         """What a policy sees: the scene's cameras, proprioception, and object state if privileged, all at the
-        instant the scene observes (`observed_at`)."""
-        images = self.renderer.render(self._seen) if self.renderer is not None else {}
+        instant the scene observes (`observed_at`). `images=False` draws nothing: for a policy that observes no
+        camera in a scene built for one that does (the oracle in the search, evabench.harness.feasible)."""
+        drawn = self.renderer.render(self._seen) if self.renderer is not None and images else {}
         if not privileged:
-            return Observation(images=images, proprio=self.proprio())
+            return Observation(images=drawn, proprio=self.proprio())
         return Observation(
-            images=images,
+            images=drawn,
             proprio=self.proprio(),
             objects=self.object_poses(),
             sites=self.site_poses(),
