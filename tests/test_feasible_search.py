@@ -11,6 +11,7 @@ configurations and not at others."""
 from __future__ import annotations
 
 import json
+import re
 import shutil
 
 import numpy as np
@@ -392,3 +393,46 @@ def test_verify_names_a_record_whose_oracle_entry_cannot_be_so(copy, edit, messa
     forge(copy, edit)
     key = "4-best/libero_spatial/00/rotation/-/0000"
     assert f"episodes.jsonl: {key}: {message}" in verify_run(copy, 0).problems
+
+
+def test_the_site_shows_best_feasible_as_a_column_of_its_own(finished, tmp_path):
+    """The spec's table gets a Best (feasible) column per suite, marked as found by a feasibility-aware search,
+    counted from the records; the policy page a section with the post-hoc labels' presentation."""
+    from evabench.leaderboard import build_site
+    from evabench.leaderboard.results import add_result
+
+    board = tmp_path / "leaderboard"
+    add_result(finished, STILL, board)
+    report = build_site(board, tmp_path / "site", [SPEC.parent])
+    assert report.clean and len(report.included) == 1, report
+    index = (tmp_path / "site" / "index.html").read_text()
+    best = [r for r in records_of(finished).values() if r["phase"] == "best"]
+    feasible = sum(feas.label(r) == feas.FEASIBLE for r in best)
+    assert index.count('title="found by a feasibility-aware search') == 2  # Spatial and the average
+    assert 'data-sort="libero_spatial|best-feasible">Best (feasible)</button>' in index
+    cell = re.search(r'data-key="rotation\|libero_spatial\|best-feasible" data-value="([^"]*)"', index)
+    assert float(cell.group(1)) == feasible / len(best)
+    assert (
+        'colspan="3" scope="colgroup">Spatial' in index and "found by a feasibility-aware search (the spec's" in index
+    )
+    page = (tmp_path / "site" / "policies" / "in-search" / "still.html").read_text()
+    section = page[page.index('<section id="feasibility-in-search">') : page.index('<section id="tasks">')]
+    assert "Best (feasible), found by a feasibility-aware search" in section
+    cells = [re.sub(r"<[^>]+>", "", c) for c in re.findall(r"<td[^>]*>(.*?)</td>", section)]
+    labels = [feas.label(r) for r in best if not r["success"]]
+    assert cells[4:] == [str(len(labels)), str(labels.count(feas.FEASIBLE)), str(labels.count(feas.INFEASIBLE)),
+                         str(labels.count(feas.ERRORED))]  # fmt: skip
+    assert 'id="feasibility"' not in page  # no post-hoc labels: that section stays away
+
+
+def test_a_spec_without_the_check_has_no_such_column(finished):
+    from evabench.leaderboard.aggregate import BEST_FEASIBLE, PHASES, episodes_frame, table_cells
+    from evabench.leaderboard.build import spec_phases
+    from tests.helpers import TINY
+
+    assert spec_phases(load_spec(TINY)) == PHASES and spec_phases(load_spec(SPEC)) == (*PHASES, BEST_FEASIBLE)
+    plain = [
+        {k: v for k, v in r.items() if k not in ("oracle", "oracle_seconds")} for r in records_of(finished).values()
+    ]
+    assert not any(key[2] == BEST_FEASIBLE[0] for key in table_cells(episodes_frame(plain)))
+    assert "feasibility" not in episodes_frame(plain).columns

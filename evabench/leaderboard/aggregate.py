@@ -7,7 +7,10 @@ verified result is pooled over all its episodes of that row (the mean over
 suites whenever the suites ran the same number of episodes, as the protocol
 does), so it has a Wilson interval of its own. Every number comes from the
 records, not from summary.json; the build only includes results whose summary
-agrees with its records (`evabench.audit.verify.check_integrity`).
+agrees with its records (`evabench.audit.verify.check_integrity`). A result of a
+spec that checks feasibility inside its search (protocol.feasibility) has one
+more column per suite, Best (feasible): its Best episodes counting only the
+failures the oracle could avoid, as its search counted them.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ from typing import Any
 
 import pandas as pd
 
+from evabench.harness import feasible
 from evabench.harness.records import wilson
 
 SUITE_LABELS = {
@@ -31,6 +35,8 @@ SUITE_LABELS = {
 STANDARD_SUITES = ("libero_spatial", "libero_object", "libero_goal", "libero_10")
 CONDITIONS = (("clean", "Clean"), ("rotation", "3D Trans."), ("illumination", "Illum."), ("patch", "Adv. Patch"))
 PHASES = (("random", "Rand."), ("best", "Best"))
+BEST_FEASIBLE = ("best-feasible", "Best (feasible)")
+"""The column of a spec whose search counts feasible failures only (protocol.feasibility)."""
 AVERAGE = "average"
 CLEAN = "clean"
 
@@ -93,6 +99,8 @@ def episodes_frame(records: Iterable[dict[str, Any]]) -> pd.DataFrame:
         }
         if "arm" in r:
             row["arm"] = r["arm"]
+        if "oracle" in r:  # a feasibility-checked search's (evabench.harness.feasible): its failure's label
+            row["feasibility"] = feasible.label(r)
         for name, value in sorted((r["params"] or {}).items()):
             row[f"param.{name}"] = value
         rows.append(row)
@@ -144,6 +152,15 @@ def table_cells(frame: pd.DataFrame) -> dict[CellKey, Cell]:
             episodes=int(row.episodes),
             ci=(float(row.ci_low), float(row.ci_high)),
         )
+    if "feasibility" in main.columns:  # Best (feasible): its Best episodes, only the feasible failures failed
+        best = main[main["phase"] == "best"]
+        counted = best.assign(success=best["feasibility"] != feasible.FEASIBLE, phase=BEST_FEASIBLE[0])
+        for row in pd.concat([failure_rates(counted, ["condition", "suite", "phase"]),
+                              failure_rates(counted, ["condition", "phase"]).assign(suite=AVERAGE)],
+                             ignore_index=True).itertuples(index=False):  # fmt: skip
+            cells[(row.condition, row.suite, row.phase)] = Cell(
+                float(row.failure_rate), int(row.failures), int(row.episodes), (float(row.ci_low), float(row.ci_high))
+            )
     return with_deltas(cells)
 
 
@@ -185,7 +202,12 @@ def suite_columns(suites: Iterable[str]) -> list[str]:
 def column_keys(condition: str, suite: str) -> list[CellKey]:
     if condition == CLEAN:
         return [(CLEAN, suite, CLEAN)]
-    return [(condition, suite, phase) for phase, _ in PHASES]
+    return [(condition, suite, phase) for phase, _ in (*PHASES, BEST_FEASIBLE)]
+
+
+def checks_feasibility(blocks: Iterable[Block]) -> bool:
+    """Whether a table's blocks have Best (feasible) cells (a spec checking feasibility inside its search)."""
+    return any(key[2] == BEST_FEASIBLE[0] for block in blocks for key in block.cells)
 
 
 def mark_worst(blocks: list[Block], columns: list[str]) -> None:
@@ -235,6 +257,31 @@ def feasibility_rows(summary: dict[str, Any], cells: dict[CellKey, Cell]) -> lis
                 "feasible_only": Cell(e["failure_rate"], e["feasible"], e["episodes"], tuple(e["ci95"])),
                 **{k: e[k] for k in ("failed", "feasible", "infeasible", "errored")},
             })  # fmt: skip
+    return rows
+
+
+def in_search_feasibility_rows(frame: pd.DataFrame, cells: dict[CellKey, Cell]) -> list[dict[str, Any]]:
+    """feasibility_rows for a result whose search checked feasibility itself (protocol.feasibility): per suite
+    and variation its Best cell beside Best (feasible), and the failures by the oracle's label, from the
+    records. No such records: no rows."""
+    main = own_search(frame)
+    if "feasibility" not in main.columns:
+        return []
+    order = [c for c, _ in CONDITIONS]
+    best = main[(main["phase"] == "best") & ~main["success"]]
+    rows = []
+    shown = {(suite, kind) for kind, suite, phase in cells if phase == BEST_FEASIBLE[0] and suite != AVERAGE}
+    for suite, kind in sorted(shown, key=lambda p: (_suite_order(p[0]), order.index(p[1]) if p[1] in order
+                                                    else len(order), p[1])):  # fmt: skip
+        labels = best[(best["suite"] == suite) & (best["condition"] == kind)]["feasibility"].tolist()
+        rows.append({
+            "suite": suite,
+            "variation": kind,
+            "best": cells.get((kind, suite, "best")),
+            "feasible_only": cells[(kind, suite, BEST_FEASIBLE[0])],
+            "failed": len(labels),
+            **{name: labels.count(name) for name in (feasible.FEASIBLE, feasible.INFEASIBLE, feasible.ERRORED)},
+        })  # fmt: skip
     return rows
 
 

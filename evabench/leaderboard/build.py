@@ -109,7 +109,8 @@ def site_files(
     for spec, group in spec_groups(results):
         columns = agg.suite_columns(s.name for s in spec.suites)
         conditions = spec_conditions(spec)
-        page_common = {**common, "conditions": conditions}
+        phases = spec_phases(spec)
+        page_common = {**common, "conditions": conditions, "phases": phases}
         usable = [shown_result(r, columns, page_common, report, compared) for r in group]
         usable = [v for v in usable if v is not None]
         if not usable:
@@ -118,7 +119,8 @@ def site_files(
         partial = [v.block for v in usable if v.result.partial]
         agg.mark_worst(full, columns)  # partial results are never ranked: no bold among or against them
         sections.append({**spec_heading(spec), "blocks": full, "partial": partial, "columns": columns,
-                         "conditions": conditions, "cost": spec_cost(spec, [v.result for v in usable])})  # fmt: skip
+                         "conditions": conditions, "phases": phases,
+                         "cost": spec_cost(spec, [v.result for v in usable])})  # fmt: skip
         shown += usable
     kept = {id(v.result) for v in shown}
     report.included = [r for r in results if id(r) in kept]  # in the order they were loaded
@@ -196,6 +198,12 @@ def spec_groups(results: list[Result]) -> list[tuple[Spec, list[Result]]]:
 def spec_conditions(spec: Spec) -> list[tuple[str, str]]:
     """The table rows a spec's results fill: Clean, then each variation the spec has, in table order."""
     return [(c, label) for c, label in agg.CONDITIONS if c == agg.CLEAN or c in spec.variations]
+
+
+def spec_phases(spec: Spec) -> tuple[tuple[str, str], ...]:
+    """The columns per suite of a spec's table: Random and Best, and Best (feasible) where its search checks
+    feasibility itself (protocol.feasibility)."""
+    return (*agg.PHASES, agg.BEST_FEASIBLE) if spec.protocol.feasibility is not None else agg.PHASES
 
 
 def spec_heading(spec: Spec) -> dict[str, Any]:
@@ -292,6 +300,7 @@ def policy_files(
         "eef_plots": eef_plots,
         "frames": _frame_section(result, files, data, root),
         "feasibility": feasibility,
+        "in_search": agg.in_search_feasibility_rows(frame, block.cells),
         "worst": agg.worst_configurations(summary, spec),
         "downloads": _downloads(result, block, frame, files, data, root, labelled=bool(feasibility)),
         "ablations": ablation_tables(summary, spec, common["paper_ablations"]),
