@@ -123,3 +123,51 @@ def add_result(run, results, *wrapper):
          "--results", str(results), "--sample", "0", "--partial"],
         cwd=REPO, capture_output=True, text=True,
     )  # fmt: skip
+
+
+def forge(run_folder, spec_path, submission_path, edit):
+    """Edit a run's records with `edit(records)`, then reseal them and rebuild the summary with evabench's own
+    functions (the search logs replayed from the untouched records), as a dishonest filer would."""
+    import json
+
+    from evabench.audit.verify import _Replay
+    from evabench.harness.run import Campaign
+    from evabench.harness.summary import records_digest, summarize
+    from evabench.spec import load_spec
+    from evabench.submission import load_submission
+
+    spec = load_spec(spec_path)
+    original = list(rec.read_records(run_folder / "episodes.jsonl"))
+    campaign = Campaign(spec, done={r["key"]: r for r in original})
+    campaign.run(_Replay(), lambda r: None)
+    records = [{k: v for k, v in r.items() if k not in ("schema", "digest")} for r in original]
+    records = [rec.seal(r) for r in edit(records)]
+    rec.write_sorted(run_folder / "episodes.jsonl", records)
+    summary = json.loads((run_folder / "summary.json").read_text())
+    again = summarize(records, spec, load_submission(submission_path), campaign.logs, summary["provenance"])
+    assert again["records_sha256"] == records_digest(records)
+    (run_folder / "summary.json").write_text(json.dumps(again, indent=1, sort_keys=True) + "\n")
+
+
+class ScriptedPool:
+    """An executor without a simulator: episodes finish in an order drawn from `seed` among the `workers` oldest
+    submitted, as a pool would, each with the outcome a subclass's `outcome(job)` gives."""
+
+    def __init__(self, workers=1, seed=0):
+        import numpy as np
+
+        self.workers = workers
+        self.rng = np.random.default_rng(seed)
+        self.queue, self.submitted, self.finished = [], [], []
+
+    def submit(self, job):
+        self.queue.append(job)
+        self.submitted.append(job.key)
+
+    def next_completed(self):
+        job = self.queue.pop(int(self.rng.integers(min(self.workers, len(self.queue)))))
+        self.finished.append(job.key)
+        return job, self.outcome(job)
+
+    def outcome(self, job):
+        raise NotImplementedError

@@ -18,16 +18,16 @@ import numpy as np
 import pytest
 import yaml
 
-from evabench.audit.verify import _Replay, verify_run
+from evabench.audit.verify import verify_run
 from evabench.harness import feasible as feas
 from evabench.harness import records as rec
 from evabench.harness.run import Campaign, run_benchmark
-from evabench.harness.summary import records_digest, summarize
+from evabench.harness.summary import summarize
 from evabench.harness.work import Outcome
 from evabench.search.objective import infeasible_value, objective
 from evabench.spec import load_spec
 from evabench.submission import load_submission
-from tests.helpers import REPO, comparable
+from tests.helpers import REPO, ScriptedPool, comparable, forge
 
 SPEC = REPO / "tests" / "specs" / "feasibility" / "in-search.yaml"
 """LIBERO-Spatial task 0, rotation with any roll, 2 clean, 4 Random, 3 candidates and 2 Best episodes of at
@@ -57,30 +57,22 @@ def by_index(job):
     return kind(job.index)
 
 
-class Scripted:
-    """An executor without a simulator: `script(job)` says what happens at an episode ('success', 'feasible',
-    'infeasible'; 'oracle-error': the oracle's episode errors; 'policy-error': the policy's errors where the
-    oracle succeeds; 'never': its worker died before the reset), and episodes finish in an order drawn from
-    `seed` among the `workers` oldest submitted, as a pool would. A failing policy moves (actions of 1), a
-    succeeding one holds still, as the clean episodes do."""
+class Scripted(ScriptedPool):
+    """A scripted pool: `script(job)` says what happens at an episode ('success', 'feasible', 'infeasible';
+    'oracle-error': the oracle's episode errors; 'policy-error': the policy's errors where the oracle
+    succeeds; 'never': its worker died before the reset). A failing policy moves (actions of 1), a succeeding
+    one holds still, as the clean episodes do."""
 
     def __init__(self, script=by_index, workers=1, seed=0):
-        self.script, self.workers = script, workers
-        self.rng = np.random.default_rng(seed)
-        self.queue, self.submitted, self.finished = [], [], []
+        super().__init__(workers, seed)
+        self.script = script
 
-    def submit(self, job):
-        self.queue.append(job)
-        self.submitted.append(job.key)
-
-    def next_completed(self):
-        job = self.queue.pop(int(self.rng.integers(min(self.workers, len(self.queue)))))
-        self.finished.append(job.key)
+    def outcome(self, job):
         said = "success" if job.phase == "clean" else self.script(job)
         if said == "never":
-            return job, job.failed("episode failed: its worker process died 2 times")
+            return job.failed("episode failed: its worker process died 2 times")
         if said == "success":
-            return job, Outcome(True, 3, None, np.zeros((3, 7)), np.zeros((4, 3)))
+            return Outcome(True, 3, None, np.zeros((3, 7)), np.zeros((4, 3)))
         error = "policy raised ValueError: scripted" if said == "policy-error" else None
         outcome = Outcome(False, 6, error, np.ones((6, 7)), np.zeros((7, 3)))
         if job.oracle:
@@ -88,7 +80,7 @@ class Scripted:
             oracle_error = "policy raised RuntimeError: scripted" if said == "oracle-error" else None
             outcome.oracle = Outcome(steps < MAX_STEPS, steps, oracle_error, np.full((steps, 7), 0.5),
                                      np.zeros((steps + 1, 3)), wall_seconds=0.25)  # fmt: skip
-        return job, outcome
+        return outcome
 
 
 def run(script=by_index, spec=SPEC, done=None, **executor):
@@ -315,6 +307,18 @@ def test_two_worker_processes_record_the_same_episodes(finished, tmp_path):
 
 
 @pytest.mark.slow
+def test_the_batched_executor_records_the_same_oracle_outcomes(tmp_path):
+    """Episodes run in lockstep on copies of a task's scene, each failure's oracle on its own copy, as one at a
+    time on one scene (a policy whose act_batch acts as act does)."""
+    batch = REPO / "tests" / "plugins" / "submissions" / "batch"
+    run_benchmark(SPEC, batch, tmp_path / "one", frames=False)
+    run_benchmark(SPEC, batch, tmp_path / "batched", executor="batched", frames=False)
+    one = comparable(tmp_path / "one" / "episodes.jsonl")
+    assert comparable(tmp_path / "batched" / "episodes.jsonl") == one
+    assert any(r.get("oracle") for r in one)
+
+
+@pytest.mark.slow
 def test_a_real_run_cut_mid_search_resumes_to_the_same_episodes(finished, tmp_path):
     """The run folder as a kill leaves it after the Random episodes: the candidates and Best run again, their
     oracle with them, and come out the same."""
@@ -326,22 +330,6 @@ def test_a_real_run_cut_mid_search_resumes_to_the_same_episodes(finished, tmp_pa
                                                 ("clean", "random")))  # fmt: skip
     run_benchmark(SPEC, STILL, out, resume=True, frames=False)
     assert comparable(out / "episodes.jsonl") == comparable(finished / "episodes.jsonl")
-
-
-def forge(run_folder, edit):
-    """Edit a run's records with `edit(records)`, then reseal them and rebuild the summary with evabench's own
-    functions (the search logs replayed from the untouched records), as a dishonest filer would."""
-    spec = load_spec(SPEC)
-    original = list(rec.read_records(run_folder / "episodes.jsonl"))
-    campaign = Campaign(spec, done={r["key"]: r for r in original})
-    campaign.run(_Replay(), lambda r: None)
-    records = [{k: v for k, v in r.items() if k not in ("schema", "digest")} for r in original]
-    records = [rec.seal(r) for r in edit(records)]
-    rec.write_sorted(run_folder / "episodes.jsonl", records)
-    summary = json.loads((run_folder / "summary.json").read_text())
-    again = summarize(records, spec, load_submission(STILL), campaign.logs, summary["provenance"])
-    assert again["records_sha256"] == records_digest(records)
-    (run_folder / "summary.json").write_text(json.dumps(again, indent=1, sort_keys=True) + "\n")
 
 
 def made_feasible(key):
@@ -366,7 +354,7 @@ def test_verify_reruns_the_oracle_and_names_a_flipped_label(finished, copy):
     key = next(k for k, r in sorted(records_of(finished).items())
                if r["phase"] == "random" and feas.label(r) == feas.INFEASIBLE)  # fmt: skip
     assert verify_run(finished, 0).ok
-    forge(copy, made_feasible(key))
+    forge(copy, SPEC, STILL, made_feasible(key))
     integrity = verify_run(copy, 0)
     assert integrity.ok, integrity.problems  # resealed and summed up again: the records alone cannot tell
     report = verify_run(copy, 9)  # the run's 9 oracle outcomes, every one re-run
@@ -390,7 +378,7 @@ def test_verify_reruns_the_oracle_and_names_a_flipped_label(finished, copy):
     ids=["no-oracle-entry", "objective-disagrees"],
 )  # fmt: skip
 def test_verify_names_a_record_whose_oracle_entry_cannot_be_so(copy, edit, message):
-    forge(copy, edit)
+    forge(copy, SPEC, STILL, edit)
     key = "4-best/libero_spatial/00/rotation/-/0000"
     assert f"episodes.jsonl: {key}: {message}" in verify_run(copy, 0).problems
 

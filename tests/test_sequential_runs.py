@@ -12,42 +12,34 @@ import shutil
 import numpy as np
 import pytest
 
-from evabench.audit.verify import _Replay, verify_run
+from evabench.audit.verify import verify_run
 from evabench.harness import records as rec
 from evabench.harness.run import Campaign, run_benchmark
 from evabench.harness.sequential import confidence_sequence
-from evabench.harness.summary import records_digest, summarize
+from evabench.harness.summary import summarize
 from evabench.harness.work import Outcome
 from evabench.spec import load_spec
 from evabench.submission import load_submission
-from tests.helpers import GOOD, REPO, comparable
+from tests.helpers import GOOD, REPO, ScriptedPool, comparable, forge
 
 SEQUENTIAL = REPO / "tests" / "specs" / "sequential.yaml"
 """Two tasks, patch only, 8 Random and 8 Best episodes a task; looks every 2 from 2, width 0.6: a task that
 never or always fails stops after 6, one that fails every other episode runs all 8."""
 
 
-class Scripted:
-    """An executor without a simulator: `outcome(job)` says whether an episode fails ('error': errored), and
-    episodes finish in an order drawn from `seed` among the `workers` oldest submitted, as a pool would."""
+class Scripted(ScriptedPool):
+    """A scripted pool: `fails(job)` says whether an episode fails ('error': errored)."""
 
-    def __init__(self, outcome, workers=1, seed=0):
-        self.outcome, self.workers = outcome, workers
-        self.rng = np.random.default_rng(seed)
-        self.queue, self.submitted, self.finished = [], [], []
+    def __init__(self, fails, workers=1, seed=0):
+        super().__init__(workers, seed)
+        self.fails = fails
 
-    def submit(self, job):
-        self.queue.append(job)
-        self.submitted.append(job.key)
-
-    def next_completed(self):
-        job = self.queue.pop(int(self.rng.integers(min(self.workers, len(self.queue)))))
-        self.finished.append(job.key)
-        said = self.outcome(job)
+    def outcome(self, job):
+        said = self.fails(job)
         if said == "error":
-            return job, job.failed("policy raised ValueError: scripted")
+            return job.failed("policy raised ValueError: scripted")
         steps = 6 if said else 3
-        return job, Outcome(not said, steps, None, np.zeros((steps, 7)), np.zeros((steps, 3)))
+        return Outcome(not said, steps, None, np.zeros((steps, 7)), np.zeros((steps, 3)))
 
 
 def close_on_task_1(job):
@@ -220,22 +212,6 @@ def test_a_real_run_cut_mid_phase_resumes_to_the_same_episodes(finished, tmp_pat
     assert comparable(out / "episodes.jsonl") == comparable(finished / "episodes.jsonl")
 
 
-def forge(run_folder, edit):
-    """Edit a run's records with `edit(records)`, then reseal them and rebuild the summary with evabench's own
-    functions (the search logs replayed from the untouched records), as a dishonest filer would."""
-    spec = load_spec(SEQUENTIAL)
-    original = list(rec.read_records(run_folder / "episodes.jsonl"))
-    campaign = Campaign(spec, done={r["key"]: r for r in original})
-    campaign.run(_Replay(), lambda r: None)
-    records = [{k: v for k, v in r.items() if k not in ("schema", "digest")} for r in original]
-    records = [rec.seal(r) for r in edit(records)]
-    rec.write_sorted(run_folder / "episodes.jsonl", records)
-    summary = json.loads((run_folder / "summary.json").read_text())
-    again = summarize(records, spec, load_submission(GOOD), campaign.logs, summary["provenance"])
-    assert again["records_sha256"] == records_digest(records)
-    (run_folder / "summary.json").write_text(json.dumps(again, indent=1, sort_keys=True) + "\n")
-
-
 def lacking(records):
     """Task 1's Best episodes from index 4 left out: 4 failures of 4, where the rule had not stopped (0 of 4:
     [0, 0.66] is wider than 0.6)."""
@@ -260,7 +236,7 @@ def past_the_stop(records):
     ids=["lacking", "past-the-stop"],
 )  # fmt: skip
 def test_verify_names_the_task_and_phase_of_a_doctored_episode_set(copy, edit, message):
-    forge(copy, edit)
+    forge(copy, SEQUENTIAL, GOOD, edit)
     assert message in verify_run(copy, 0).problems
 
 
