@@ -18,6 +18,9 @@ its load, the GL renderer and the date, so a table can be read against its condi
             no rendering) against a recorded one, stock and fast profile
   pins      version 3's pinned numerics and CPU-made sRGB mipmaps against version 2: a scene's build, a
             2-camera frame and a visuomotor act, each side in processes of its own, taken in turn
+  feasible  the oracle inside the search (protocol.feasibility): a search's candidates on LIBERO-Spatial task 1
+            (the ablation spec's rotation space) by the visuomotor-spatial policy, without the check and with
+            it, two whole runs taken in turn: seconds per candidate, and the oracle's episode against the policy's
 """
 
 from __future__ import annotations
@@ -42,7 +45,7 @@ import evabench  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
 from evabench.sim.render import PROFILES, STOCK_DRAWING, Camera, Drawing
 
 REPO = Path(__file__).resolve().parents[1]
-SECTIONS = ("step", "reset", "render", "profiles", "batch", "memory", "workers", "digests", "pins")
+SECTIONS = ("step", "reset", "render", "profiles", "batch", "memory", "workers", "digests", "pins", "feasible")
 SUITE, TASK = "libero_object", 0
 SIZE = 128
 
@@ -570,6 +573,86 @@ def numerics_pins() -> dict[str, str]:
     from evabench.numerics import PINS
 
     return PINS
+
+
+# -- feasible ------------------------------------------------------------------------------------------
+
+FEASIBLE_SPEC = """\
+name: bench-feasible
+version: 1
+seed: 20261217
+render: {backend: egl, profile: fast, profile_version: 1}
+suites:
+  libero_spatial: {tasks: [1], init_states: {first: 2}, max_steps: 200}
+variations:
+  rotation:
+    settle_steps: 10
+    params:
+      yaw: {low: -180, high: 180, unit: deg}
+      pitch: {low: -90, high: 90, unit: deg}
+      roll: {low: -180, high: 180, unit: deg}
+protocol:
+  wait_steps: 10
+  random: {episodes_per_task: 0}
+  optimized: {optimizer: cma, population: CANDIDATES, generations: 1, sigma0: 0.9}
+  early_stopping: {enabled: false}
+  evaluation: {episodes_per_task: 1}
+"""
+"""The ablation spec's task 1, init states and rotation space; one generation of candidates drawn as its fixed-large
+arm draws them (sigma0 0.9, over most of the space), so that some fail and the oracle runs."""
+
+
+def bench_feasible(repeats: int) -> None:
+    """Two whole runs of the same candidates (the same seeds), without and with protocol.feasibility, in turn."""
+    candidates = 8 if repeats >= 20 else 2
+    submission = REPO / "submissions" / "visuomotor-spatial"
+    runs = Path(tempfile.mkdtemp(prefix="evabench-bench-"))
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    text = FEASIBLE_SPEC.replace("CANDIDATES", str(candidates))
+    specs = {"without": runs / "without.yaml", "with": runs / "with.yaml"}
+    specs["without"].write_text(text)
+    specs["with"].write_text(text + "  feasibility: {}\n")
+    print(
+        f"\nthe oracle inside the search: {candidates} candidates on libero_spatial task 1 (rotation, the "
+        "ablation spec's space, 200-step limit, fast profile) by visuomotor-spatial, 1 worker; two runs in turn"
+    )
+
+    def run(name: str) -> tuple[float, list[dict]]:
+        out = runs / name
+        start = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "evabench.cli", "run", str(specs[name]), "--submission",
+                        str(submission), "--out", str(out), "--no-frames", "--quiet"], check=True,
+                       capture_output=True, env=env, cwd=REPO, timeout=3600)  # fmt: skip
+        seconds = time.perf_counter() - start
+        records = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
+        return seconds, [r for r in records if r["phase"] == "optimized"]
+
+    try:
+        plain_wall, plain = run("without")
+        checked_wall, checked = run("with")
+    finally:
+        shutil.rmtree(runs, ignore_errors=True)
+    outcomes = [[(r["actions_sha256"], r["success"]) for r in side] for side in (plain, checked)]
+    same = outcomes[0] == outcomes[1]
+    policy = statistics.median(r["wall_seconds"] for r in plain)
+    row("a candidate without the check (the policy's episode)", policy)
+    with_oracle = statistics.median(r["wall_seconds"] + r["oracle_seconds"] for r in checked)
+    row("a candidate with it (the policy's, then the oracle's)", with_oracle, policy, "of without")
+    ran = [r for r in checked if r["oracle"] is not None]
+    if ran:
+        own = statistics.median(r["wall_seconds"] for r in ran)
+        row("the oracle's episode, where it ran", statistics.median(r["oracle_seconds"] for r in ran), own,
+            "of the policy's episode before it")  # fmt: skip
+        steps = statistics.median(r["oracle"]["steps"] for r in ran)
+        print(f"  the oracle ran after the {len(ran)} of {len(checked)} candidates that failed (a success needs "
+              f"none) and solved {sum(r['oracle']['success'] for r in ran)}; median {steps:g} steps, the policy's "
+              f"{statistics.median(r['steps'] for r in ran):g}")  # fmt: skip
+    extra = sum(r["oracle_seconds"] for r in checked) / len(checked)
+    print(
+        f"  oracle time per candidate, failures or not: {extra * 1e3:.0f} ms; whole runs (start-up, clean and Best "
+        f"included): {plain_wall:.0f} s without, {checked_wall:.0f} s with"
+    )
+    print(f"  the same candidates and policy episodes both ways: {'yes' if same else 'NO'}")
 
 
 def main() -> None:
