@@ -42,6 +42,7 @@ from pathlib import Path
 import numpy as np
 
 import evabench  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
+from evabench.numerics import PINS
 from evabench.sim.render import PROFILES, STOCK_DRAWING, Camera, Drawing
 
 REPO = Path(__file__).resolve().parents[1]
@@ -548,10 +549,10 @@ print(json.dumps({"build": build, "frame": statistics.median(frames), "act": sta
 
 
 def bench_pins(repeats: int) -> None:
-    clean = {k: v for k, v in os.environ.items() if k not in numerics_pins()}
+    clean = {k: v for k, v in os.environ.items() if k not in PINS}
 
     def probe(version: int) -> dict:
-        env = {**clean, **(numerics_pins() if version >= 3 else {})}
+        env = {**clean, **(PINS if version >= 3 else {})}
         args = [sys.executable, "-c", PINS_PROBE, str(version), str(repeats), str(REPO / "submissions" / "visuomotor")]
         out = subprocess.run(args, capture_output=True, text=True, env=env, cwd=REPO, timeout=1800, check=True)
         return json.loads(out.stdout.strip().splitlines()[-1])
@@ -567,12 +568,6 @@ def bench_pins(repeats: int) -> None:
         two = statistics.median(q[key] for _, q in pairs)
         row(f"{label}, v2", two)
         row(f"{label}, v3 pinned", three, two, "of v2")
-
-
-def numerics_pins() -> dict[str, str]:
-    from evabench.numerics import PINS
-
-    return PINS
 
 
 # -- feasible ------------------------------------------------------------------------------------------

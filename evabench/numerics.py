@@ -28,9 +28,14 @@ def cpu_model() -> str:
     and torch take other code paths on another model, and two machines that report the same name may differ
     in AVX-512 (measured: an 'AMD EPYC' with avx512f and one without plan the same search to 1e-14, not bit for
     bit). Provenance written before 2026-12-21 holds the name alone, which never equals this."""
-    fields = _cpuinfo()
-    name, flags = fields.get("model name") or platform.processor(), set(fields.get("flags", "").split())
-    return f"{name} [{' '.join(f for f in CPU_FEATURES if f in flags) or 'none of ' + ' '.join(CPU_FEATURES)}]"
+    name, features = _cpuinfo().get("model name") or platform.processor(), cpu_features()
+    return f"{name} [{' '.join(features) or 'none of ' + ' '.join(CPU_FEATURES)}]"
+
+
+def cpu_features() -> list[str]:
+    """The kernel-choosing extensions (CPU_FEATURES) this CPU has."""
+    flags = set(_cpuinfo().get("flags", "").split())
+    return [f for f in CPU_FEATURES if f in flags]
 
 
 #: Environment variables that pin a library's choice of kernels (recorded as they were set).
@@ -82,7 +87,7 @@ def pin(*, may_restart: bool | None = None) -> None:
     if `may_restart` (by default: where this process is the evabench command), else goes on unpinned, says
     so in a RuntimeWarning, and records its class as it is (a verifier then compares outcomes only). torch,
     where loaded, is pinned by `pin_torch`."""
-    missing = [f for f in PINNED_FEATURES if f not in platform_class()["cpu"]["features"]]
+    missing = [f for f in PINNED_FEATURES if f not in cpu_features()]
     if missing:
         from evabench.errors import UserError
 
@@ -176,11 +181,7 @@ def _numpy_dispatch() -> list[str] | None:
 
 def _numpy_v4() -> bool:
     """Whether numpy, loaded, dispatches to its AVX-512 (x86-64-v4) loops."""
-    if "numpy" not in sys.modules:
-        return False
-    from numpy._core._multiarray_umath import __cpu_features__
-
-    return bool(__cpu_features__.get("X86_V4"))
+    return "X86_V4" in (_numpy_dispatch() or ())
 
 
 def _torch_capability() -> str:
@@ -251,13 +252,12 @@ def platform_class() -> dict[str, Any]:
     """The CPU (vendor, model, the kernel-choosing extensions), the pins set, OpenBLAS's kernels, torch's
     capability and settings where torch is loaded, and the GPU and its driver where there is one."""
     info = _cpuinfo()
-    flags = set(info.get("flags", "").split())
     return {
         **({"late": list(_LATE)} if _LATE else {}),
         "cpu": {
             "vendor": info.get("vendor_id") or platform.machine(),
             "model": info.get("model name") or platform.processor(),
-            "features": [f for f in CPU_FEATURES if f in flags],
+            "features": cpu_features(),
         },
         "pins": {name: os.environ[name] for name in PIN_VARIABLES if name in os.environ},
         "openblas": openblas_core(),

@@ -41,7 +41,7 @@ class ParamBound:
 OBSERVED_AT_WORDS = {"robosuite": "observed when LIBERO observes", "step_end": "observed at step end"}
 
 
-def _profile_named(raw: Mapping[str, Any]) -> tuple[str, int]:
+def profile_named(raw: Mapping[str, Any]) -> tuple[str, int]:
     """The profile a render section names (stock unless named) and its version (the current unless named)."""
     name = raw.get("profile", "stock")
     return name, raw.get("profile_version", PROFILES[name].version)
@@ -71,7 +71,7 @@ class RenderSettings:
     def resolve(cls, raw: Mapping[str, Any]) -> RenderSettings:
         """The profile's knobs (stock unless named; its current version unless named), then those the spec
         writes itself. A version the profile never had is the spec builder's to report (`known_version`)."""
-        name, version = _profile_named(raw)
+        name, version = profile_named(raw)
         profile = PROFILE_VERSIONS.get((name, version), PROFILES[name])
         written = {k: v for k, v in raw.items() if k not in ("profile", "profile_version")}
         knobs = {**dataclasses.asdict(profile.drawing), "observed_at": profile.observed_at, **written}
@@ -82,7 +82,7 @@ class RenderSettings:
     @staticmethod
     def known_version(raw: Mapping[str, Any]) -> str | None:
         """Why `raw`'s profile version cannot be used, or None when it can."""
-        name, version = _profile_named(raw)
+        name, version = profile_named(raw)
         if (name, version) in PROFILE_VERSIONS:
             return None
         versions = sorted(v for n, v in PROFILE_VERSIONS if n == name)

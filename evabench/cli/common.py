@@ -32,11 +32,11 @@ def profile_pinned(render: dict) -> bool:
     """Whether a spec's render section names a profile version that pins the numerics (a bad one does not:
     the spec's own checks report it)."""
     from evabench.sim.render import PROFILE_VERSIONS, PROFILES
+    from evabench.spec import profile_named
 
-    name = render.get("profile", "stock")
-    if name not in PROFILES:
+    if render.get("profile", "stock") not in PROFILES:
         return False
-    profile = PROFILE_VERSIONS.get((name, render.get("profile_version", PROFILES[name].version)))
+    profile = PROFILE_VERSIONS.get(profile_named(render))
     return bool(profile and profile.pinned)
 
 

@@ -50,7 +50,7 @@ import numpy as np
 from evabench.errors import UserError
 from evabench.files import write_atomic
 from evabench.policy import PolicyInterface, TaskContext, as_action_chunk, task_context
-from evabench.sim.render import PROFILE_VERSIONS, Camera, Drawing
+from evabench.sim.render import PROFILE_VERSIONS, Camera, Drawing, RenderProfile
 from evabench.sim.scene import Observation
 
 PLAN_FILE = "demos.json"
@@ -132,16 +132,21 @@ class DemoPlan:
     and a plan naming version 2 is written as they were."""
 
     @property
+    def render_profile(self) -> RenderProfile | None:
+        """The profile's version the plan draws with (a plan that names none: version 2), or None for no profile."""
+        return PROFILE_VERSIONS[(self.profile, self.profile_version or 2)] if self.profile else None
+
+    @property
     def drawing(self) -> Drawing:
         """How the cameras draw, where no spec says: the profile's version, or anti-aliasing alone."""
-        if not self.profile:
-            return Drawing(antialias=self.antialias)
-        return PROFILE_VERSIONS[(self.profile, self.profile_version or 2)].drawing
+        profile = self.render_profile
+        return profile.drawing if profile else Drawing(antialias=self.antialias)
 
     @property
     def pinned(self) -> bool:
         """Whether the plan's profile version pins the numerics (evabench.numerics.PINS)."""
-        return bool(self.profile) and PROFILE_VERSIONS[(self.profile, self.profile_version or 2)].pinned
+        profile = self.render_profile
+        return bool(profile and profile.pinned)
 
     def jobs(self) -> list[DemoJob]:
         if self.episodes:
