@@ -4,7 +4,8 @@ The reference is how SceneRenderer drew before: a `mujoco.Renderer` of its own p
 map's included), every texture of the model uploaded, MuJoCo's shadow map and the model's offscreen buffers,
 drawing the same scene at the same state: clean, lit by the added light with shadows (its depth pass) and
 with the patch; on the floor of LIBERO-Object (its table textures unused) and in LIBERO-Spatial (a mirror, a
-table whose top and legs have the same texture).
+table whose top and legs have the same texture). Where the scene's profile computes sRGB mipmaps on the CPU
+(version 3), each reference context's sRGB textures get those same levels, as a context of its own would.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import pytest
 import yaml
 from OpenGL import GL
 
+from evabench.sim import render_context
 from evabench.sim.render import SHADOW_MAP_SIZE, Camera
 from evabench.sim.render_context import used_textures
 from evabench.sim.scene import LiberoScene
@@ -57,6 +59,14 @@ def drawn_as_before(scene: LiberoScene):
     vis.offheight = max(vis.offheight, SHADOW_MAP_SIZE, *(c.height for c in CAMERAS))
     sizes = {(c.height, c.width) for c in CAMERAS} | {(SHADOW_MAP_SIZE, SHADOW_MAP_SIZE)}
     renderer._renderers = {size: mujoco.Renderer(model, *size) for size in sizes}
+    if renderer._context.exact_mipmaps:
+        for plain in renderer._renderers.values():
+            plain._gl_context.make_current()
+            for texture in used_textures(model):
+                key = render_context._shared.key(model, texture, True)
+                if key[-1]:  # an sRGB 2D texture: its levels are the CPU's, not this driver's
+                    name = int(plain._mjr_context.texture[texture])
+                    render_context._upload_exact_mipmaps(model, name, texture, key)
     try:
         yield
     finally:

@@ -537,12 +537,15 @@ def asking_server(tmp_module):
 
 @pytest.fixture(scope="module", params=["robosuite"])
 def stock_scene(request):
-    """A LIBERO-Spatial scene drawn with the stock profile; observed at robosuite's instant unless a test asks
-    for another (`indirect` parametrization)."""
+    """A LIBERO-Spatial scene drawn with the stock profile at version 2, its sRGB mipmaps the GL driver's as
+    robosuite's are, so that its images can be robosuite's bit for bit (version 3's CPU-made mipmaps are
+    stock's to the bound of tests/test_fidelity.py); observed at robosuite's instant unless a test asks for
+    another (`indirect` parametrization)."""
     from evabench.spec import RenderSettings
 
     cameras = (Camera("agentview", STOCK_SIZE, STOCK_SIZE), Camera("wrist", STOCK_SIZE, STOCK_SIZE))
-    drawing = RenderSettings().drawing
+    drawing = RenderSettings(profile_version=2).drawing
+    assert not drawing.exact_mipmaps
     with LiberoScene("libero_spatial", 0, cameras=cameras, drawing=drawing, observed_at=request.param) as s:
         yield s
 
