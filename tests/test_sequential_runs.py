@@ -8,6 +8,7 @@ tasks can be clear-cut or close at will; a few run the toy policy for real (it f
 
 import json
 import shutil
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -18,6 +19,8 @@ from evabench.harness.run import Campaign, run_benchmark
 from evabench.harness.sequential import confidence_sequence
 from evabench.harness.summary import summarize
 from evabench.harness.work import Outcome
+from evabench.leaderboard import aggregate as agg
+from evabench.leaderboard import before_after, build
 from evabench.spec import load_spec
 from evabench.submission import load_submission
 from tests.helpers import GOOD, REPO, ScriptedPool, comparable, forge
@@ -248,3 +251,38 @@ def test_verify_names_an_edited_sequential_section(copy):
         "summary.json: 'sequential' does not follow from the episodes (the summary was edited)"
         in verify_run(copy, 0).problems
     )
+
+
+def test_the_site_weighs_tasks_as_the_summary_does():
+    """The site's suite and average cells, its per-task intervals and a before/after comparison's rates, counted
+    from the records, are the summary's: tasks weighing equally where they ran different counts (not the pooled
+    4 / 14), a task's interval its confidence sequence; a phase the rule does not cover stays pooled."""
+    records, campaign, _ = run()
+    spec = load_spec(SEQUENTIAL)
+    summary = summarize(records, spec, load_submission(GOOD), campaign.logs, {})
+    suite = summary["suites"]["libero_spatial"]
+    frame = agg.episodes_frame(records)
+    assert agg.weighed(spec) == {"random", "best", agg.BEST_FEASIBLE[0]}
+    cells = agg.table_cells(frame, agg.weighed(spec))
+    for phase in ("random", "best"):
+        rate = suite["variations"]["patch"][phase]
+        for column in ("libero_spatial", agg.AVERAGE):  # one suite: the average is the suite's
+            cell = cells[("patch", column, phase)]
+            assert (cell.episodes, cell.failures) == (rate["episodes"], rate["failures"])
+            assert cell.rate == pytest.approx(rate["failure_rate"]) and cell.ci == pytest.approx(tuple(rate["ci95"]))
+    assert cells[("patch", "libero_spatial", "random")].rate == pytest.approx(0.25)
+    pooled = agg.table_cells(frame)[("patch", "libero_spatial", "random")]
+    assert pooled.rate == pytest.approx(4 / 14) and pooled.ci == pytest.approx(rec.wilson(4, 14))
+    assert cells[(agg.CLEAN, "libero_spatial", agg.CLEAN)] == agg.table_cells(frame)[(agg.CLEAN, "libero_spatial",
+                                                                                      agg.CLEAN)]  # fmt: skip
+    tasks = {row["task"]: row["cells"] for row in agg.task_rows(frame, agg.weighed(spec))}
+    for task in (0, 1):
+        rate = suite["tasks"][str(task)]["patch"]["random"]
+        assert tasks[task][("patch", "random")].ci == pytest.approx(tuple(rate["ci95"]))
+    assert tasks[1][("patch", "random")].ci == pytest.approx(confidence_sequence(4, 8, 0.05))
+    result = SimpleNamespace(records=records, spec=spec, name="toy", key="sequential/toy", partial=False,
+                             submission=load_submission(GOOD))  # fmt: skip
+    assert build.verified_block(result).cells == cells
+    compared = before_after.compare(result, result)
+    row = next(r for r in compared.rows if (r.condition, r.phase) == ("patch", "random"))
+    assert row.before.rate == pytest.approx(0.25)

@@ -122,7 +122,7 @@ def write_sorted(path: Path, records: Iterable[dict[str, Any]]) -> None:
             f.write(canonical_json(record) + "\n")
 
 
-def wilson(failures: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+def wilson(failures: float, n: float, z: float = 1.959964) -> tuple[float, float]:
     """Wilson score interval (95%) for a failure rate."""
     if n == 0:
         return (0.0, 1.0)
@@ -130,6 +130,16 @@ def wilson(failures: int, n: int, z: float = 1.959964) -> tuple[float, float]:
     centre = (p + z * z / (2 * n)) / (1 + z * z / n)
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
     return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def equal_weights(tasks: Iterable[Iterable[bool]]) -> tuple[float, tuple[float, float]]:
+    """The failure rate of tasks that weigh equally, from each task's episodes (True: failed): the mean of the
+    task rates, with the Wilson interval at the effective count T^2 / sum(1 / n_t) of T tasks of n_t episodes,
+    which is the pooled rate and its interval where every task ran as many (not an anytime-valid interval)."""
+    counts = [(sum(failed), len(failed)) for failed in map(list, tasks)]
+    mean = sum(f / n for f, n in counts) / len(counts)
+    effective = len(counts) ** 2 / sum(1 / n for _, n in counts)
+    return mean, wilson(mean * effective, effective)
 
 
 def rate(records: list[dict[str, Any]]) -> dict[str, Any]:

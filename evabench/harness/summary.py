@@ -100,10 +100,8 @@ def task_rate(records: list[dict[str, Any]], sequential: bool = False, feasibili
 
 def suite_rate(records: list[dict[str, Any]], sequential: bool = False, feasibility: bool = False) -> dict[str, Any]:
     """A suite's failure rate over its tasks' episodes (records.rate). In a phase the sequential rule stops,
-    tasks ran different counts, so they weigh equally (`weighting: tasks`): the mean of the task rates, with the
-    Wilson interval at the effective count T^2 / sum(1 / n_t) of T tasks of n_t episodes, which is the pooled
-    rate and interval when every task ran as many. The counts are the episodes' own. Under a feasibility check,
-    with `feasible` (feasible_entry)."""
+    tasks ran different counts, so they weigh equally (`weighting: tasks`, records.equal_weights). The counts
+    are the episodes' own. Under a feasibility check, with `feasible` (feasible_entry)."""
     out = rec.rate(records)
     if feasibility:
         out["feasible"] = feasible_entry(records, lambda rs: suite_rate(rs, sequential))
@@ -112,9 +110,8 @@ def suite_rate(records: list[dict[str, Any]], sequential: bool = False, feasibil
     tasks: dict[int, list[bool]] = defaultdict(list)
     for r in records:
         tasks[r["task"]].append(not r["success"])
-    mean = sum(sum(failed) / len(failed) for failed in tasks.values()) / len(tasks)
-    effective = len(tasks) ** 2 / sum(1 / len(failed) for failed in tasks.values())
-    return out | {"failure_rate": mean, "ci95": list(rec.wilson(mean * effective, effective)), "weighting": "tasks"}
+    mean, interval = rec.equal_weights(tasks.values())
+    return out | {"failure_rate": mean, "ci95": list(interval), "weighting": "tasks"}
 
 
 def feasible_entry(records: list[dict[str, Any]], rated) -> dict[str, Any]:

@@ -7,7 +7,10 @@ verified result is pooled over all its episodes of that row (the mean over
 suites whenever the suites ran the same number of episodes, as the protocol
 does), so it has a Wilson interval of its own. Every number comes from the
 records, not from summary.json; the build only includes results whose summary
-agrees with its records (`evabench.audit.verify.check_integrity`). A result of a
+agrees with its records (`evabench.audit.verify.check_integrity`). In a phase a
+spec's sequential rule covers (protocol.sequential), tasks ran different counts,
+so a suite's cell and the average weigh tasks equally and a task's interval is
+its confidence sequence, as in summary.json (`weighed`). A result of a
 spec that checks feasibility inside its search (protocol.feasibility) has one
 more column per suite, Best (feasible): its Best episodes counting only the
 failures the oracle could avoid, as its search counted them.
@@ -16,14 +19,15 @@ failures the oracle could avoid, as its search counted them.
 from __future__ import annotations
 
 import json
-from collections.abc import Iterable
+from collections.abc import Collection, Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
 import pandas as pd
 
 from evabench.harness import feasible
-from evabench.harness.records import wilson
+from evabench.harness.records import equal_weights, wilson
+from evabench.harness.sequential import confidence_sequence
 
 SUITE_LABELS = {
     "libero_spatial": "Spatial",
@@ -122,8 +126,19 @@ def own_search(frame: pd.DataFrame) -> pd.DataFrame:
     return main[main["arm"].isna()] if "arm" in main.columns else main
 
 
-def failure_rates(frame: pd.DataFrame, by: list[str]) -> pd.DataFrame:
-    """Episodes, failures, errors, failure rate and 95% Wilson interval per group (errors count as failures)."""
+def weighed(spec) -> frozenset[str]:
+    """The phases of `spec` whose tasks ran different counts, so that they weigh equally: those its sequential
+    rule covers, and the Best (feasible) column where it covers Best."""
+    rule = spec.protocol.sequential
+    phases = frozenset(rule.phases) if rule else frozenset()
+    return phases | {BEST_FEASIBLE[0]} if "best" in phases else phases
+
+
+def failure_rates(frame: pd.DataFrame, by: list[str], equal: Collection[str] = ()) -> pd.DataFrame:
+    """Episodes, failures, errors, failure rate and 95% Wilson interval per group (errors count as failures).
+    In a phase of `equal` (weighed), a group of several tasks weighs them equally (records.equal_weights) and
+    one task's interval is its 95% confidence sequence, as summary.json gives them; the counts stay the
+    episodes' own."""
     counted = frame.assign(failed=~frame["success"], errored=frame["error"].notna())
     out = (
         counted.groupby(by, sort=True)
@@ -136,15 +151,25 @@ def failure_rates(frame: pd.DataFrame, by: list[str]) -> pd.DataFrame:
     intervals = [wilson(int(f), int(n)) for f, n in zip(out["failures"], out["episodes"], strict=True)]
     out["ci_low"] = [low for low, _ in intervals]
     out["ci_high"] = [high for _, high in intervals]
+    if "phase" in by and equal:
+        for i in out.index[out["phase"].isin(equal)]:
+            group = counted[(counted[by] == out.loc[i, by]).all(axis=1)]
+            tasks = [task["failed"].tolist() for _, task in group.groupby(["suite", "task"], sort=True)]
+            if len(tasks) == 1:
+                interval = confidence_sequence(int(out.at[i, "failures"]), int(out.at[i, "episodes"]), 0.05)
+            else:
+                out.at[i, "failure_rate"], interval = equal_weights(tasks)
+            out.at[i, "ci_low"], out.at[i, "ci_high"] = interval
     return out
 
 
-def table_cells(frame: pd.DataFrame) -> dict[CellKey, Cell]:
-    """The cells of a verified result's block: per (condition, suite or average, phase)."""
+def table_cells(frame: pd.DataFrame, equal: Collection[str] = ()) -> dict[CellKey, Cell]:
+    """The cells of a verified result's block: per (condition, suite or average, phase); the phases of `equal`
+    (weighed) weigh their tasks equally."""
     main = own_search(frame)
     cells: dict[CellKey, Cell] = {}
-    per_suite = failure_rates(main, ["condition", "suite", "phase"])
-    pooled = failure_rates(main, ["condition", "phase"]).assign(suite=AVERAGE)
+    per_suite = failure_rates(main, ["condition", "suite", "phase"], equal)
+    pooled = failure_rates(main, ["condition", "phase"], equal).assign(suite=AVERAGE)
     for row in pd.concat([per_suite, pooled], ignore_index=True).itertuples(index=False):
         cells[(row.condition, row.suite, row.phase)] = Cell(
             rate=float(row.failure_rate),
@@ -155,8 +180,8 @@ def table_cells(frame: pd.DataFrame) -> dict[CellKey, Cell]:
     if "feasibility" in main.columns:  # Best (feasible): its Best episodes, only the feasible failures failed
         best = main[main["phase"] == "best"]
         counted = best.assign(success=best["feasibility"] != feasible.FEASIBLE, phase=BEST_FEASIBLE[0])
-        for row in pd.concat([failure_rates(counted, ["condition", "suite", "phase"]),
-                              failure_rates(counted, ["condition", "phase"]).assign(suite=AVERAGE)],
+        for row in pd.concat([failure_rates(counted, ["condition", "suite", "phase"], equal),
+                              failure_rates(counted, ["condition", "phase"], equal).assign(suite=AVERAGE)],
                              ignore_index=True).itertuples(index=False):  # fmt: skip
             cells[(row.condition, row.suite, row.phase)] = Cell(
                 float(row.failure_rate), int(row.failures), int(row.episodes), (float(row.ci_low), float(row.ci_high))
@@ -226,10 +251,11 @@ def mark_worst(blocks: list[Block], columns: list[str]) -> None:
                         b.worst.add(key)
 
 
-def task_rows(frame: pd.DataFrame) -> list[dict[str, Any]]:
-    """Per (suite, task): the cells of each condition and phase."""
+def task_rows(frame: pd.DataFrame, equal: Collection[str] = ()) -> list[dict[str, Any]]:
+    """Per (suite, task): the cells of each condition and phase (in a phase of `equal`, weighed, the interval
+    is the task's confidence sequence)."""
     main = own_search(frame)
-    rates = failure_rates(main, ["suite", "task", "condition", "phase"])
+    rates = failure_rates(main, ["suite", "task", "condition", "phase"], equal)
     rows: dict[tuple[str, int], dict[str, Any]] = {}
     for r in rates.itertuples(index=False):
         entry = rows.setdefault((r.suite, int(r.task)), {"suite": r.suite, "task": int(r.task), "cells": {}})

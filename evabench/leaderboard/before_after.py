@@ -179,8 +179,8 @@ def compare(base: Result, tuned: Result) -> Comparison:
     """The rows of `tuned` against `base`, two results of one spec (same hash)."""
     if base.spec.hash != tuned.spec.hash:
         raise ValueError(f"{base.key} and {tuned.key} ran specs of different hashes")
-    before = _rates(base.records)
-    after = _rates(tuned.records)
+    before = _rates(base.records, agg.weighed(base.spec))
+    after = _rates(tuned.records, agg.weighed(tuned.spec))
     pairs, unpaired = _pairs(base.records, tuned.records)
     rows = []
     for condition, _ in agg.CONDITIONS:
@@ -197,12 +197,12 @@ def compare(base: Result, tuned: Result) -> Comparison:
     return Comparison(base, tuned, tuple(rows), unpaired)
 
 
-def _rates(records: list[dict[str, Any]]) -> dict[tuple[str, str], tuple[agg.Cell, int]]:
-    """Per (condition, phase): the failure rate pooled over suites, as the main table's Avg. column, and the
-    errored episodes it counts."""
+def _rates(records: list[dict[str, Any]], equal: frozenset[str]) -> dict[tuple[str, str], tuple[agg.Cell, int]]:
+    """Per (condition, phase): the failure rate over suites, as the main table's Avg. column (pooled, or with
+    tasks weighing equally in a phase of `equal`), and the errored episodes it counts."""
     frame = agg.own_search(agg.episodes_frame(records))
     out = {}
-    for row in agg.failure_rates(frame, ["condition", "phase"]).itertuples(index=False):
+    for row in agg.failure_rates(frame, ["condition", "phase"], equal).itertuples(index=False):
         cell = agg.Cell(float(row.failure_rate), int(row.failures), int(row.episodes),
                         (float(row.ci_low), float(row.ci_high)))  # fmt: skip
         out[(row.condition, row.phase)] = (cell, int(row.errors))

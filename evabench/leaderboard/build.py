@@ -248,7 +248,7 @@ def verified_block(result: Result) -> agg.Block:
         name=result.name,
         display_name=result.submission.display_name,
         source="verified",
-        cells=agg.table_cells(agg.episodes_frame(result.records)),
+        cells=agg.table_cells(agg.episodes_frame(result.records), agg.weighed(result.spec)),
         href=f"policies/{result.key}.html",
         privileged=result.submission.privileged,
         label=f"partial: {partial}" if partial else f"{len(result.records)} episodes",
@@ -283,7 +283,7 @@ def policy_files(
     frame = agg.episodes_frame(result.records)
     search_plots, scale_plots, eef_plots = _plot_sections(result, files, data, root)
     feasibility = agg.feasibility_rows(summary, block.cells)
-    tasks, task_columns = _task_table(frame)
+    tasks, task_columns = _task_table(frame, agg.weighed(spec))
     context = {
         **common,
         "page": "policy",
@@ -374,9 +374,9 @@ def _downloads(result: Result, block: agg.Block, frame, files: dict[str, bytes],
     return downloads
 
 
-def _task_table(frame) -> tuple[list[dict], list[tuple[str, str, str]]]:
+def _task_table(frame, equal: frozenset[str]) -> tuple[list[dict], list[tuple[str, str, str]]]:
     """The per-task rows (with each task's instruction) and the columns the rows have cells in."""
-    tasks = agg.task_rows(frame)
+    tasks = agg.task_rows(frame, equal)
     for row in tasks:
         row["instruction"] = _instruction(row["suite"], row["task"])
     present = {k for row in tasks for k in row["cells"]}
