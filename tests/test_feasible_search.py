@@ -424,3 +424,31 @@ def test_a_spec_without_the_check_has_no_such_column(finished):
     ]
     assert not any(key[2] == BEST_FEASIBLE[0] for key in table_cells(episodes_frame(plain)))
     assert "feasibility" not in episodes_frame(plain).columns
+
+
+def test_plan_bounds_the_oracle_by_the_episodes_with_a_variation_and_counts_what_it_ran(tmp_path, capsys):
+    """`evabench plan`: at most one oracle episode, to its step limit, for each planned episode with a variation
+    (none without the check); against a run, the oracle episodes, steps and time its records hold."""
+    from evabench.cli import main
+    from evabench.harness import cost
+
+    records, campaign, _ = run()
+    plan = campaign.plan()
+    assert plan.oracle.episodes == len(searched(records)) == 9
+    assert plan.oracle.steps == 9 * MAX_STEPS
+    assert Campaign(load_spec(unchecked(tmp_path))).plan().oracle is None
+    ran = [r for r in searched(records) if not r["success"]]
+    assert cost.recorded_oracle(records) == cost.Tally(
+        len(ran), sum(r["oracle"]["steps"] for r in ran), 0.25 * len(ran)
+    )
+    folder = tmp_path / "run"
+    folder.mkdir()
+    (folder / "run.json").write_text(json.dumps({"spec_hash": campaign.spec.hash}))
+    rec.write_sorted(folder / "episodes.jsonl", records)
+    assert main(["plan", str(SPEC), "--run", str(folder)]) == 0
+    out = capsys.readouterr().out
+    steps = sum(r["oracle"]["steps"] for r in ran)
+    assert f"oracle (protocol.feasibility): at most 9 episodes, {9 * MAX_STEPS:,d} of its steps" in out
+    assert f"recorded {len(ran)} episodes, {steps:,d} steps, 0.00 h" in out
+    assert main(["plan", str(unchecked(tmp_path))]) == 0
+    assert "oracle (protocol.feasibility)" not in capsys.readouterr().out

@@ -143,7 +143,8 @@ def cmd_plan(args: argparse.Namespace) -> int:
     if args.submission and args.run:
         raise UserError("give --submission or --run, not both")
     folder, same_spec = _compared_with(args, spec)
-    rows = cost.recorded(_records(folder)) if folder else {}
+    records = list(_records(folder)) if folder else []
+    rows = cost.recorded(records)
     shown = rows if same_spec else None  # another spec's episodes are not this plan's rows: only its rate counts
 
     print(f"{spec.name} v{spec.version} ({args.spec}), hash {spec.hash[:12]}"
@@ -167,6 +168,14 @@ def cmd_plan(args: argparse.Namespace) -> int:
         ) else []  # fmt: skip
         stops += ["every phase the sequential rule covers stopped at its earliest look"] if plan.sequential else []
         print(f"at least: {' and '.join(stops)}")
+    if plan.oracle is not None:
+        line = (f"oracle (protocol.feasibility): at most {plan.oracle.episodes:,d} episodes, {plan.oracle.steps:,d} "
+                "of its steps (it draws nothing), one after each failed episode with a variation, none where all "
+                "succeed; not in the policy's steps and times")  # fmt: skip
+        if shown is not None:
+            ran = cost.recorded_oracle(records)
+            line += f"; recorded {ran.episodes:,d} episodes, {ran.steps:,d} steps, {ran.seconds / 3600:.2f} h"
+        print(line)
     if plan.sequential:
         _print_sequential(spec, plan)
 

@@ -130,6 +130,16 @@ class Plan:
         self.least.setdefault(row, Tally()).add(least, least * max_steps)
 
     @property
+    def oracle(self) -> Tally | None:
+        """The oracle's episodes and steps at most, where the spec checks feasibility inside its search
+        (protocol.feasibility): one after every failed episode with a variation, each at most to its step limit,
+        so at most one for each such episode the plan holds, and none where they all succeed. Its steps are
+        simulator steps drawing nothing, not the policy's, so they are outside `steps`. None: no check."""
+        if self.spec.protocol.feasibility is None:
+            return None
+        return total({row: t for row, t in self.most.items() if row != "clean"})
+
+    @property
     def episodes(self) -> int:
         """Episodes at most."""
         return total(self.most).episodes
@@ -158,6 +168,17 @@ def recorded(records: Iterable[dict[str, Any]]) -> dict[str, Tally]:
     for r in records:
         rows.setdefault(label(r["phase"], r.get("arm")), Tally()).add(1, r["steps"], r.get("wall_seconds") or 0.0)
     return rows
+
+
+def recorded_oracle(records: Iterable[dict[str, Any]]) -> Tally:
+    """The oracle's episodes, steps and seconds that a feasibility-checked run's records hold (an episode whose
+    oracle did not run, a success's or one that never started, counts none)."""
+    out = Tally()
+    for r in records:
+        oracle = r.get("oracle")
+        if oracle is not None and r.get("oracle_seconds"):
+            out.add(1, oracle["steps"], r["oracle_seconds"])
+    return out
 
 
 def seconds_per_step(rows: dict[str, Tally]) -> float | None:
