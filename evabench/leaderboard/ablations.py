@@ -48,7 +48,9 @@ class Row:
     """The summary's arms entry of this search (see evabench.harness.summary.arms_table)."""
     paper: dict[str, Any] | None = None
     feasible: dict[str, Any] | None = None
-    """Its Best rate counting feasible failures only (the summary's `feasibility.arms`), where labelled."""
+    """Its Best rate counting feasible failures only, where known: from the oracle's labels inside the search
+    (protocol.feasibility: its arms entry's `best.feasible`), else from `evabench feasibility`'s (the summary's
+    `feasibility.arms`)."""
 
     @property
     def generations(self) -> float | None:
@@ -71,7 +73,15 @@ class Row:
     @property
     def first_failure(self) -> str:
         """The median over tasks of the candidate episodes to the first failure; a task without one ranks last."""
-        values = list(self.entry["first_failure"].values())
+        return self._median_first("first_failure")
+
+    @property
+    def first_feasible_failure(self) -> str:
+        """As first_failure, to the first failure the oracle could avoid (a feasibility-checked search's)."""
+        return self._median_first("first_feasible_failure") if "first_feasible_failure" in self.entry else "—"
+
+    def _median_first(self, key: str) -> str:
+        values = list(self.entry[key].values())
         if not values:
             return "—"
         found = sorted(v for v in values if v is not None)
@@ -92,6 +102,9 @@ class Table:
     rows: list[Row] = field(default_factory=list)
     paper_source: dict[str, Any] | None = None
     paper_setting: str = ""
+    in_search: bool = False
+    """Whether the spec's search checked feasibility itself (protocol.feasibility), so that the feasible-only
+    column is its own Best (feasible) and the equal-budget table gives each search's first feasible failure."""
 
     @property
     def labelled(self) -> bool:
@@ -174,18 +187,20 @@ def ablation_tables(summary: dict[str, Any], spec: Spec, paper: list[dict[str, A
         return []
     reported = paper[0] if paper else None
     labelled = summary.get("feasibility", {}).get("arms", {})
+    in_search = spec.protocol.feasibility is not None
     method_row = {tid: _paper_row(reported, tid, None) for tid, _, _ in TABLES}
     out = []
     for suite, variations in summary["arms"].items():
         for variation, searches in variations.items():
-            feasible = labelled.get(suite, {}).get(variation, {})
+            feasible = {name: (entry["best"] or {}).get("feasible") for name, entry in searches.items()} if in_search \
+                else labelled.get(suite, {}).get(variation, {})  # fmt: skip
             for tid, title, note in TABLES:
                 members = [name for name in searches if name in arms and table_of(arms[name], spec) == tid]
                 if not members:
                     continue
                 if tid == "budget":
                     title, note = budget_wording([arms[name].optimized.optimizer for name in members])
-                table = Table(tid, title, note, suite, variation)
+                table = Table(tid, title, note, suite, variation, in_search=in_search)
                 if reported is not None:
                     table.paper_source, table.paper_setting = reported["source"], reported["setting"]
                 own = spec.protocol

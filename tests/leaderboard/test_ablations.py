@@ -31,8 +31,9 @@ def built(arms_run):
     return site_of(arms_run)
 
 
-def site_of(run):
-    """The policy page of `run` added to a leaderboard of its own, with the paper's ablations beside."""
+def site_of(run, specs=SPECS, name="arms"):
+    """The policy page of `run` (of spec `name`, in folder `specs`) added to a leaderboard of its own, with the
+    paper's ablations beside."""
     from evabench.leaderboard import build_site
     from evabench.leaderboard.results import add_result
 
@@ -41,9 +42,9 @@ def site_of(run):
     add_result(run, GOOD, board)
     (board / "reported" / "ablations").mkdir(parents=True)
     shutil.copyfile(PAPER, board / "reported" / "ablations" / PAPER.name)
-    report = build_site(board, root / "site", [SPECS])
+    report = build_site(board, root / "site", [specs])
     assert report.clean and len(report.included) == 1, report
-    page = (root / "site" / "policies" / "arms" / "good.html").read_text()
+    page = (root / "site" / "policies" / name / "good.html").read_text()
     return list(rec.read_records(run / "episodes.jsonl")), page
 
 
@@ -215,3 +216,57 @@ def test_a_reported_ablation_file_that_cannot_be_used_is_left_out_by_name(tmp_pa
     assert cmd_leaderboard(args) == 1  # --strict: a file left out fails the build, which still writes the site
     err = capsys.readouterr().err
     assert f"left out {folder / 'other.json'}: schema: " in err and (tmp_path / "site" / "index.html").is_file()
+
+
+@pytest.fixture(scope="module")
+def checked_in_search(tmp_path_factory):
+    """The arms spec with feasibility checked inside its searches (protocol.feasibility), run for real: the
+    oracle runs after each failed episode with a variation (the toy policy fails every one)."""
+    import yaml
+
+    from evabench.harness.run import run_benchmark
+
+    root = tmp_path_factory.mktemp("in-search")
+    raw = yaml.safe_load(ARMS.read_text())
+    raw["name"], raw["protocol"]["feasibility"] = "arms-checked", {}
+    specs = root / "specs"
+    shutil.copytree(SPECS / "patches", specs / "patches")
+    spec = specs / "arms-checked.yaml"
+    spec.write_text(yaml.safe_dump(raw, sort_keys=False))
+    run = root / "run"
+    run_benchmark(spec, GOOD, run, frames=False)
+    records, page = site_of(run, specs, "arms-checked")
+    return records, json.loads((run / "summary.json").read_text()), page
+
+
+def feasible_failures_shown(episodes: list[dict]) -> str:
+    from evabench.harness import feasible
+
+    counted = sum(feasible.counts(r) for r in episodes)
+    low, high = rec.wilson(counted, len(episodes))
+    return f"{100 * counted / len(episodes):.1f}% [{100 * low:.1f}–{100 * high:.1f}]"
+
+
+@pytest.mark.slow
+def test_a_search_that_checks_feasibility_shows_each_arms_best_feasible_and_first_feasible_failure(
+    checked_in_search,
+):
+    """Each arm's Best (feasible), counted here from its Best episodes' oracle entries, and the equal-budget
+    table's first feasible failure per search, from its candidates in the order the search asked for them."""
+    from evabench.harness import feasible
+
+    records, summary, page = checked_in_search
+    table = page[page.index('id="ablation-step_size-libero_spatial-patch"') :]
+    assert table[: table.index("</thead>")].count("Best (feasible), found by a feasibility-aware search") == 1
+    step = rows(page, "ablation-step_size-libero_spatial-patch")
+    for name, arm in (("method", None), ("fixed-large", "fixed-large")):
+        best = phase(records, arm, "best")
+        assert step[name][1] == shown(best)
+        assert step[name][2] == feasible_failures_shown(best)
+    budget = rows(page, "ablation-budget-libero_spatial-patch")
+    for name, arm in (("method", None), ("random-search", "random-search")):
+        ordered = sorted(phase(records, arm, "optimized"), key=lambda r: (r["generation"], r["candidate"]))
+        first = next((i + 1 for i, r in enumerate(ordered) if feasible.counts(r)), None)
+        assert budget[name][-1] == (str(first) if first else "none in 6 (none in 1 of 1 tasks)")
+        assert summary["arms"]["libero_spatial"]["patch"][name]["first_feasible_failure"] == {"0": first}
+    assert budget["random-search"][5] == "—"  # no Best phase: nothing to count
