@@ -96,13 +96,14 @@ def test_a_clean_episode_hands_the_policy_what_stock_libero_hands_it_at_every_st
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("suite", ["libero_spatial", "libero_object"])
+@pytest.mark.parametrize("suite", SUITES)
 def test_under_version_3_a_clean_episode_is_stock_s_in_everything_but_minified_srgb_textures(suite, tmp_path):
     """Version 3 computes sRGB mipmaps on the CPU (where llvmpipe's differ between CPU vendors): over a whole
     oracle episode the observed state and success stay stock's bit for bit, and every frame is within the
     bounds a frame that cannot be stock's must keep, a level on average and under 0.5% of its pixels off by
     more than 10 (measured on this machine, 2026-12-22: at worst 0.41 levels, in LIBERO-Object's agent view, and no
-    pixel off by more than 10)."""
+    pixel off by more than 10). LIBERO-10's episode shows no minified sRGB texture whose levels differ, so its
+    frames are stock's bit for bit."""
     task, init = EPISODES[suite]
     ours, theirs = tmp_path / "evabench.npz", tmp_path / "stock.npz"
     _episode("evabench", suite, str(task), str(init), str(ours), "--version", "3")
@@ -118,4 +119,7 @@ def test_under_version_3_a_clean_episode_is_stock_s_in_everything_but_minified_s
             mean, share = difference(mine, stock)
             assert mean <= 1.0 and share < 0.005, f"{suite}: {key} at step {step}: {mean:.3f} levels, {share:.2%}"
             differs += not np.array_equal(mine, stock)
-    assert differs, "no frame shows a minified sRGB texture: the test measures nothing"
+    if suite == "libero_10":
+        assert not differs, f"{suite}: {differs} frames differ from stock's where none did (2026-12-22)"
+    else:
+        assert differs, "no frame shows a minified sRGB texture: the test measures nothing"
