@@ -17,9 +17,9 @@ from pathlib import Path
 from typing import Any
 
 from evabench.errors import SpecError, clip
-from evabench.harness.sequential import SequentialRule
 from evabench.sim import suites as libero_suites
 from evabench.sim.render import PROFILE_VERSIONS, PROFILES, STOCK_DRAWING, Drawing
+from evabench.stopping import SequentialRule
 from evabench.validation import did_you_mean, field_path, load_document, non_finite_numbers, path_inside
 from evabench.variations import PARAMETERS
 
@@ -226,8 +226,8 @@ class EarlyStopping:
 
 @dataclass(frozen=True)
 class SequentialSettings:
-    """Sequential evaluation (evabench.harness.sequential): a task's episodes of each phase named stop once
-    its failure rate's anytime-valid interval is decided. The defaults are the rule's own."""
+    """Sequential evaluation (evabench.harness.sequential; the rule is evabench.stopping's): a task's episodes of
+    each phase named stop once its failure rate's anytime-valid interval is decided. The defaults are the rule's."""
 
     phases: tuple[str, ...] = ("random", "best")
     """Which of the phases that measure one rate per task stop early: 'random', 'best' (the spec's own search;

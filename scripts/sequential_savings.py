@@ -21,7 +21,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from evabench.harness.sequential import SequentialRule, confidence_sequence, replay  # noqa: E402
+from evabench.harness.sequential import replay  # noqa: E402
+from evabench.stopping import SequentialRule, confidence_sequence  # noqa: E402
 
 
 def main() -> None:

@@ -202,7 +202,7 @@ def test_the_summary_gives_best_feasible_beside_best():
 
 
 def test_under_a_sequential_rule_best_feasible_has_the_phases_own_interval(tmp_path):
-    from evabench.harness.sequential import confidence_sequence
+    from evabench.stopping import confidence_sequence
 
     raw = yaml.safe_load((REPO / "tests" / "specs" / "sequential.yaml").read_text())
     raw["protocol"]["feasibility"] = {}

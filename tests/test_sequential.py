@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 from scipy.special import betaln
 
-from evabench.harness.sequential import SequentialRule, confidence_sequence, replay
+from evabench.harness.sequential import replay
+from evabench.stopping import SequentialRule, confidence_sequence
 
 
 def evidence(k, n, p):

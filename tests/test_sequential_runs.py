@@ -16,12 +16,12 @@ import pytest
 from evabench.audit.verify import verify_run
 from evabench.harness import records as rec
 from evabench.harness.run import Campaign, run_benchmark
-from evabench.harness.sequential import confidence_sequence
 from evabench.harness.summary import summarize
 from evabench.harness.work import Outcome
 from evabench.leaderboard import aggregate as agg
 from evabench.leaderboard import before_after, build
 from evabench.spec import load_spec
+from evabench.stopping import confidence_sequence
 from evabench.submission import load_submission
 from tests.helpers import GOOD, REPO, ScriptedPool, comparable, forge
 

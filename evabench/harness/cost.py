@@ -6,7 +6,7 @@ records or given.
 is every search stopped by early stopping at its earliest generation and every phase the spec's sequential rule
 covers stopped at its earliest look (episodes still to their limit: a policy that succeeds ends its episodes
 sooner, which only a result can say). Under a sequential rule a plan also says the episodes expected at a given
-failure rate (the rule's exact mean, evabench.harness.sequential.SequentialRule.expected): what a policy saves
+failure rate (the rule's exact mean, evabench.stopping.SequentialRule.expected): what a policy saves
 depends on its tasks' rates, which the spec cannot know. The numbers come from the spec alone, so `evabench
 plan` answers before anything runs; a result's records say what a policy actually took.
 """

@@ -27,7 +27,7 @@ import pandas as pd
 
 from evabench.harness import feasible
 from evabench.harness.records import equal_weights, wilson
-from evabench.harness.sequential import confidence_sequence
+from evabench.stopping import confidence_sequence
 
 SUITE_LABELS = {
     "libero_spatial": "Spatial",
