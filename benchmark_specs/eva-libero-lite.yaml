@@ -6,8 +6,13 @@
 # the task surface (version 1's spot snapped to the floor's 25 cm render grid,
 # so its illumination rows did not measure this light). Scenes without the
 # light draw exactly as in version 1.
+# Version 3 (2026-12-24): the stock profile's current version (3) instead of
+# version 1: the observation taken at robosuite's instant (version 1 took it
+# one physics substep later), boxes of 4x4 quads as MuJoCo draws them, sRGB
+# mipmaps computed on the CPU and the numerics pinned, so that a clean episode
+# is stock LIBERO's and the result re-runs bit for bit on any x86-64-v3 CPU.
 name: eva-libero-lite
-version: 2
+version: 3
 seed: 20261214
 description: >
   LIBERO-Object, all 10 tasks, init states 0-9 (never in the visuomotor
@@ -18,7 +23,6 @@ description: >
 render:
   backend: egl
   antialias: false
-  profile_version: 1      # observed at the step's end, as its committed results were recorded
 
 suites:
   libero_object:
