@@ -16,6 +16,9 @@ its load, the GL renderer and the date, so a table can be read against its condi
   digests   what a record's digests cost per step (the simulator state's, and the observation's with both
             cameras) against a step + observe, and a replay step (physics, success check and state digest,
             no rendering) against a recorded one, stock and fast profile
+  physics   a step's physics (no cameras: what a replay steps) as evabench takes it, MuJoCo's split step with the
+            controller between its halves, against robosuite's substep loop (forward, controller, mj_step) in the
+            same scene kind, the same actions; and whether the two end in the same state
   pins      version 3's pinned numerics and CPU-made sRGB mipmaps against version 2: a scene's build, a
             2-camera frame and a visuomotor act, each side in processes of its own, taken in turn
   feasible  the oracle inside the search (protocol.feasibility): a search's candidates on LIBERO-Spatial task 1
@@ -46,7 +49,8 @@ from evabench.numerics import PINS
 from evabench.sim.render import PROFILES, STOCK_DRAWING, Camera, Drawing
 
 REPO = Path(__file__).resolve().parents[1]
-SECTIONS = ("step", "reset", "render", "profiles", "batch", "memory", "workers", "digests", "pins", "feasible")
+SECTIONS = ("step", "reset", "render", "profiles", "batch", "memory", "workers", "digests", "physics", "pins",
+            "feasible")  # fmt: skip
 SUITE, TASK = "libero_object", 0
 SIZE = 128
 
@@ -513,6 +517,51 @@ def bench_digests(repeats: int) -> None:
     print("\ndigests: a record's per-step digests, and a replay step (no rendering) against a recorded step")
     for drawing, name in ((STOCK_DRAWING, "stock profile"), (PROFILES["fast"].drawing, "fast profile")):
         digest_rows(drawing, name, repeats)
+
+
+# -- physics -------------------------------------------------------------------------------------------
+
+
+def robosuite_step(scene, action) -> None:
+    """A control step as robosuite's env.step takes it (less its observables): forward, controller, mj_step."""
+    sim, env = scene.env.sim, scene.env
+    policy_step = True
+    for _ in range(scene._substeps):
+        sim.forward()
+        env._pre_action(np.asarray(action, dtype=np.float64), policy_step)
+        sim.step()
+        policy_step = False
+        if scene._clock.update():
+            scene._observe_now()
+    env.timestep += 1
+    env.cur_time += env.control_timestep
+    env._post_process()
+    scene.steps += 1
+
+
+def bench_physics(repeats: int) -> None:
+    from evabench.sim.scene import LiberoScene
+
+    ours, theirs = LiberoScene(SUITE, TASK, cameras=()), LiberoScene(SUITE, TASK, cameras=())
+    ours.reset(0)
+    theirs.reset(0)
+    streams = [iter(np.tile(actions(50), (4 * repeats + 8, 1))) for _ in range(2)]
+    same = []
+
+    def split():
+        ours.step(next(streams[0]))
+
+    def loop():
+        robosuite_step(theirs, next(streams[1]))
+        same.append(ours.state_digest() == theirs.state_digest())
+
+    t_split, t_loop = interleaved(split, loop, repeats)
+    print(f"\nphysics: a control step with no cameras (25 substeps), {SUITE} task {TASK}, the same actions both ways")
+    row("robosuite's substep loop (forward, controller's forward, mj_step)", t_loop)
+    row("evabench's (mj_step1, controller, mj_step2)", t_split, t_loop, "of robosuite's")
+    print(f"  the same state after every step: {'yes' if all(same) else 'NO'} ({len(same)} steps)")
+    ours.close()
+    theirs.close()
 
 
 # -- pins ----------------------------------------------------------------------------------------------

@@ -352,3 +352,27 @@ def test_the_observation_instant_changes_what_is_seen_never_the_physics():
                     assert np.array_equal(seen[at][-1], scene.data.qpos[scene.robot._ref_joint_pos_indexes])
     assert all(np.array_equal(a, b) for a, b in zip(states["robosuite"], states["step_end"], strict=True))
     assert not any(np.array_equal(a, b) for a, b in zip(seen["robosuite"], seen["step_end"], strict=True))
+
+
+def test_a_step_is_robosuites_own_env_step_bit_for_bit():
+    """evabench's step (MuJoCo's split step, the controller between its halves, robosuite's forward skipped)
+    against robosuite's own `env.step` (forward, controller, mj_step, observables) in a scene built the same
+    way: the same simulator state after every one of 60 steps of random actions, the gripper opening and
+    closing, from the same init state."""
+    rng = np.random.default_rng(11)
+    actions = np.clip(rng.normal(0, 0.6, (60, 7)), -1, 1)
+    actions[:, 6] = np.where(np.arange(60) % 20 < 10, -1.0, 1.0)
+    states = {}
+    for side in ("evabench", "robosuite"):
+        with LiberoScene("libero_object", 3) as scene:
+            scene.reset(1)
+            states[side] = []
+            for action in actions:
+                if side == "evabench":
+                    scene.step(action)
+                else:
+                    scene.env.step(action)
+                states[side].append(scene.sim_state())
+    assert np.abs(states["evabench"][-1] - states["evabench"][0]).max() > 0.01, "the arm moved"
+    for step, (ours, theirs) in enumerate(zip(states["evabench"], states["robosuite"], strict=True)):
+        assert np.array_equal(ours, theirs), f"the states differ after step {step + 1}"

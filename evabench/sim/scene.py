@@ -188,6 +188,10 @@ def body_half_extent(model: mujoco.MjModel, data: mujoco.MjData, body: int) -> n
     return (hi - lo) / 2
 
 
+def _already_forward() -> None:
+    """In place of MjSim.forward while a step's controller runs: mj_step1 has just computed what it reads."""
+
+
 class LiberoScene:
     """A LIBERO task's scene with runtime variations; see the module docstring."""
 
@@ -365,15 +369,26 @@ class LiberoScene:
         action = np.asarray(action, dtype=np.float64)
         if action.shape != (ACTION_DIM,):
             raise ValueError(f"action must have shape ({ACTION_DIM},), got {action.shape}")
-        sim, env = self.env.sim, self.env
+        sim, env, m, d = self.env.sim, self.env, self.model, self.data
+        # robosuite's substep is forward, controller (which runs forward again), mj_step (whose first half is a
+        # third forward): three passes over what the state alone decides. MuJoCo's split step computes it once:
+        # mj_step1's position and velocity stages are what the controller reads (poses, Jacobians, the mass
+        # matrix, the bias forces), its own forward is skipped, and mj_step2 finishes the step from them with
+        # the new controls. Bit for bit robosuite's step (tests/test_scene.py against its env.step,
+        # tests/test_fidelity.py against stock LIBERO's whole episodes), in less time (`python -m bench --only
+        # physics`).
         policy_step = True
-        for _ in range(self._substeps):
-            sim.forward()
-            env._pre_action(action, policy_step)
-            sim.step()
-            policy_step = False
-            if self._clock.update():
-                self._observe_now()
+        sim.forward = _already_forward
+        try:
+            for _ in range(self._substeps):
+                mujoco.mj_step1(m, d)
+                env._pre_action(action, policy_step)
+                mujoco.mj_step2(m, d)
+                policy_step = False
+                if self._clock.update():
+                    self._observe_now()
+        finally:
+            del sim.forward  # robosuite's own again
         env.timestep += 1
         env.cur_time += env.control_timestep
         env._post_process()
