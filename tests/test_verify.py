@@ -1,6 +1,7 @@
 """evabench verify: re-runs agree with their records, and tampering is detected, each with its own message."""
 
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -163,6 +164,39 @@ def test_add_result_takes_the_spec_from_spec_when_the_recorded_path_is_gone(copy
     shutil.rmtree(tmp_path / "results")
     other = add("--spec", str(spec))
     assert other.returncode != 0 and not (tmp_path / "results" / "tiny" / "good").exists()
+
+
+def test_a_run_made_in_another_checkout_is_verified_with_this_ones_spec_and_submission_of_its_names(copy, tmp_path):
+    """run.json names paths of the checkout that made the run (a leaderboard result's): verify reads the spec and
+    the submission of the summary's names here (benchmark_specs/, submissions/), says so, and holds the spec to
+    the summary's hash; with neither here it names both paths."""
+    manifest = json.loads((copy / "run.json").read_text())
+    manifest["spec_path"] = str(tmp_path / "gone" / "tiny.yaml")
+    manifest["submission_path"] = str(tmp_path / "gone" / "good")
+    (copy / "run.json").write_text(json.dumps(manifest))
+    here = tmp_path / "checkout"
+
+    def verify():
+        env = {**os.environ, "PYTHONPATH": str(REPO)}  # the toy submission's entry is a module of tests/
+        return subprocess.run([sys.executable, "-m", "evabench.cli", "verify", str(copy), "--sample", "1"],
+                              capture_output=True, text=True, cwd=here, env=env)  # fmt: skip
+
+    here.mkdir()
+    missing = verify()
+    assert missing.returncode == 2 and "Traceback" not in missing.stderr
+    assert f"{tmp_path / 'gone' / 'tiny.yaml'} is not here, nor is benchmark_specs/tiny.yaml" in missing.stderr
+    shutil.copytree(TINY.parent / "patches", here / "benchmark_specs" / "patches")
+    shutil.copy(TINY, here / "benchmark_specs" / "tiny.yaml")
+    shutil.copytree(GOOD, here / "submissions" / "good")
+    ok = verify()
+    assert ok.returncode == 0, ok.stdout + ok.stderr
+    said = ok.stdout + ok.stderr
+    assert f"run.json's spec {tmp_path / 'gone' / 'tiny.yaml'} is not here: read benchmark_specs/tiny.yaml" in said
+    assert f"run.json's submission {tmp_path / 'gone' / 'good'} is not here: read submissions/good" in said
+    spec = here / "benchmark_specs" / "tiny.yaml"
+    spec.write_text(spec.read_text().replace("seed:", "seed: 1 #", 1))  # another spec of that name
+    other = verify()
+    assert other.returncode == 1 and "does not match" in other.stdout + other.stderr
 
 
 @pytest.mark.slow

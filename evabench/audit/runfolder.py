@@ -81,8 +81,17 @@ def check_manifest(run: Path, manifest: Any) -> None:
         raise UserError(f"{run / 'run.json'}: only: must be a selection text or null (got {clip(manifest['only'])})")
 
 
-def manifest_path(run: Path, manifest: dict[str, Any], key: str) -> Path:
+def manifest_path(run: Path, manifest: dict[str, Any], key: str, instead: Path | None = None) -> Path:
+    """The path run.json records under `key`, else (where that is not here: the run was made in another checkout
+    or on another machine) `instead` where it exists; a UserError naming both if neither is."""
     value = manifest.get(key)
+    flag = f"--{key[:-5]}"
     if not isinstance(value, str) or not value:
-        raise UserError(f"{run / 'run.json'}: {key}: must be a path (got {clip(value)}); name it with --{key[:-5]}")
-    return Path(value)
+        raise UserError(f"{run / 'run.json'}: {key}: must be a path (got {clip(value)}); name it with {flag}")
+    recorded = Path(value)
+    if recorded.exists():
+        return recorded
+    if instead is not None and instead.exists():
+        return instead
+    tried = f", nor is {instead}" if instead is not None else ""
+    raise UserError(f"{run / 'run.json'}: {key}: {recorded} is not here{tried}; name it with {flag}")

@@ -342,6 +342,18 @@ def why_differs(record: dict[str, Any], again, replay: Replayed | None) -> str |
     return f"the policy's actions differ from step {step} on identical inputs (its numerics)"
 
 
+def named(summary: Any, part: str) -> str:
+    """The name the summary gives its spec or submission ('' where it gives none)."""
+    entry = summary.get(part) if isinstance(summary, dict) else None
+    return str(entry.get("name", "")) if isinstance(entry, dict) else ""
+
+
+def stood_in(manifest: dict[str, Any], key: str, used: Path) -> list[str]:
+    """A line where `used` is not the path run.json records under `key`."""
+    recorded = Path(manifest[key])
+    return [] if used == recorded else [f"run.json's {key[:-5]} {recorded} is not here: read {used} instead"]
+
+
 def verify_run(
     run: Path,
     n: int,
@@ -361,8 +373,18 @@ def verify_run(
     summary, manifest, records, problems = load_run(run)
     check_manifest(run, manifest)
     report = VerifyReport(problems=problems)
-    spec_path = spec_path or manifest_path(run, manifest, "spec_path")
-    submission_path = submission_path or manifest_path(run, manifest, "submission_path")
+    # A run made in another checkout (a leaderboard result) names paths that are not here: the spec and the
+    # submission of the same names in this one stand in (the integrity check holds the spec to the summary's hash).
+    if spec_path is None:
+        spec_path = manifest_path(
+            run, manifest, "spec_path", Path("benchmark_specs") / f"{named(summary, 'spec')}.yaml"
+        )
+        report.warnings += stood_in(manifest, "spec_path", spec_path)
+    if submission_path is None:
+        submission_path = manifest_path(
+            run, manifest, "submission_path", Path("submissions") / named(summary, "submission")
+        )
+        report.warnings += stood_in(manifest, "submission_path", submission_path)
     spec = load_spec(spec_path)
     submission = load_submission(submission_path)
     report.problems += check_integrity(run, spec, submission, summary, manifest, records)
@@ -371,7 +393,7 @@ def verify_run(
             f"episodes.jsonl: all {len(records)} episodes died with their worker processes: nothing ran, so there "
             "is nothing to verify (the policy probably cannot start: run check-policy)"
         )
-    report.warnings = version_warnings(summary)
+    report.warnings += version_warnings(summary)
     report.recorded_cpu = other_cpu(summary)
     if report.problems:
         return report
