@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from evabench import __version__
-from evabench.audit.runfolder import load_run, manifest_path, sealed_lines
+from evabench.audit.runfolder import load_run, sealed_lines, spec_path_of
 from evabench.errors import UserError
 from evabench.files import write_atomic
 from evabench.harness import records as rec
@@ -279,7 +279,7 @@ def _label_run(
     summary, manifest, records, problems = load_run(run)
     if problems:
         raise UserError(f"{run}: {problems[0]}: label only a run that verifies")
-    spec = load_spec(spec_path or manifest_path(run, manifest, "spec_path"))
+    spec = load_spec(spec_path or spec_path_of(run, manifest, summary))
     if summary["records_sha256"] != records_digest(records):
         raise UserError(f"{run}: summary.json does not match episodes.jsonl; check the run with evabench verify")
     if summary["spec"]["hash"] != spec.hash:

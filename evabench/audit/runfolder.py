@@ -95,3 +95,20 @@ def manifest_path(run: Path, manifest: dict[str, Any], key: str, instead: Path |
         return instead
     tried = f", nor is {instead}" if instead is not None else ""
     raise UserError(f"{run / 'run.json'}: {key}: {recorded} is not here{tried}; name it with {flag}")
+
+
+def named(summary: Any, part: str) -> str:
+    """The name the summary gives its spec or submission ('' where it gives none)."""
+    entry = summary.get(part) if isinstance(summary, dict) else None
+    return str(entry.get("name", "")) if isinstance(entry, dict) else ""
+
+
+def spec_path_of(run: Path, manifest: dict[str, Any], summary: Any) -> Path:
+    """The run's spec: the path run.json records, else (a run made in another checkout: every leaderboard
+    result) this checkout's spec of the summary's name, which the caller holds to the summary's hash."""
+    return manifest_path(run, manifest, "spec_path", Path("benchmark_specs") / f"{named(summary, 'spec')}.yaml")
+
+
+def submission_path_of(run: Path, manifest: dict[str, Any], summary: Any) -> Path:
+    """The run's submission: the path run.json records, else this checkout's of the summary's name."""
+    return manifest_path(run, manifest, "submission_path", Path("submissions") / named(summary, "submission"))

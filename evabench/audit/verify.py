@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 
 from evabench.audit.replay import Replayed, first_mismatch, replay_records
-from evabench.audit.runfolder import check_manifest, load_run, manifest_path
+from evabench.audit.runfolder import check_manifest, load_run, spec_path_of, submission_path_of
 from evabench.errors import UserError
 from evabench.harness import records as rec
 from evabench.harness.resume import other_cpus
@@ -342,12 +342,6 @@ def why_differs(record: dict[str, Any], again, replay: Replayed | None) -> str |
     return f"the policy's actions differ from step {step} on identical inputs (its numerics)"
 
 
-def named(summary: Any, part: str) -> str:
-    """The name the summary gives its spec or submission ('' where it gives none)."""
-    entry = summary.get(part) if isinstance(summary, dict) else None
-    return str(entry.get("name", "")) if isinstance(entry, dict) else ""
-
-
 def stood_in(manifest: dict[str, Any], key: str, used: Path) -> list[str]:
     """A line where `used` is not the path run.json records under `key`."""
     recorded = Path(manifest[key])
@@ -376,14 +370,10 @@ def verify_run(
     # A run made in another checkout (a leaderboard result) names paths that are not here: the spec and the
     # submission of the same names in this one stand in (the integrity check holds the spec to the summary's hash).
     if spec_path is None:
-        spec_path = manifest_path(
-            run, manifest, "spec_path", Path("benchmark_specs") / f"{named(summary, 'spec')}.yaml"
-        )
+        spec_path = spec_path_of(run, manifest, summary)
         report.warnings += stood_in(manifest, "spec_path", spec_path)
     if submission_path is None:
-        submission_path = manifest_path(
-            run, manifest, "submission_path", Path("submissions") / named(summary, "submission")
-        )
+        submission_path = submission_path_of(run, manifest, summary)
         report.warnings += stood_in(manifest, "submission_path", submission_path)
     spec = load_spec(spec_path)
     submission = load_submission(submission_path)

@@ -100,14 +100,16 @@ def cmd_verify(args: argparse.Namespace) -> int:
 
 def cmd_feasibility(args: argparse.Namespace) -> int:
     from evabench.audit.feasibility import LABELS_FILE, label_run, oracle_errored, read_labels, table
-    from evabench.audit.runfolder import manifest_path, parse_json, read_run_file
+    from evabench.audit.runfolder import parse_json, read_run_file, spec_path_of
 
     if args.workers < 1:
         raise UserError("--workers must be at least 1")
     manifest = parse_json(read_run_file(args.run, "run.json"), str(args.run / "run.json"))
     if not isinstance(manifest, dict):
         raise UserError(f"{args.run / 'run.json'}: not a run manifest (expected a JSON object)")
-    use_backend_of(args.spec or manifest_path(args.run, manifest, "spec_path"))
+    summary_file = args.run / "summary.json"
+    summary = parse_json(summary_file.read_text(), str(summary_file)) if summary_file.is_file() else None
+    use_backend_of(args.spec or spec_path_of(args.run, manifest, summary))
     summary = label_run(
         args.run,
         args.oracle,
