@@ -167,19 +167,22 @@ def test_add_result_takes_the_spec_from_spec_when_the_recorded_path_is_gone(copy
 
 
 def test_a_run_made_in_another_checkout_is_verified_with_this_ones_spec_and_submission_of_its_names(copy, tmp_path):
-    """run.json names paths of the checkout that made the run (a leaderboard result's): verify reads the spec and
-    the submission of the summary's names here (benchmark_specs/, submissions/), says so, and holds the spec to
-    the summary's hash; with neither here it names both paths."""
+    """run.json names paths of the checkout that made the run (a leaderboard result's): verify (and add-result)
+    read the spec and the submission of the summary's names here (benchmark_specs/, submissions/), say so, and
+    hold the spec to the summary's hash; with neither here the error names both paths."""
     manifest = json.loads((copy / "run.json").read_text())
     manifest["spec_path"] = str(tmp_path / "gone" / "tiny.yaml")
     manifest["submission_path"] = str(tmp_path / "gone" / "good")
     (copy / "run.json").write_text(json.dumps(manifest))
     here = tmp_path / "checkout"
 
-    def verify():
+    def evabench(*args):
         env = {**os.environ, "PYTHONPATH": str(REPO)}  # the toy submission's entry is a module of tests/
-        return subprocess.run([sys.executable, "-m", "evabench.cli", "verify", str(copy), "--sample", "1"],
-                              capture_output=True, text=True, cwd=here, env=env)  # fmt: skip
+        return subprocess.run([sys.executable, "-m", "evabench.cli", *args], capture_output=True, text=True,
+                              cwd=here, env=env)  # fmt: skip
+
+    def verify():
+        return evabench("verify", str(copy), "--sample", "1")
 
     here.mkdir()
     missing = verify()
@@ -193,6 +196,10 @@ def test_a_run_made_in_another_checkout_is_verified_with_this_ones_spec_and_subm
     said = ok.stdout + ok.stderr
     assert f"run.json's spec {tmp_path / 'gone' / 'tiny.yaml'} is not here: read benchmark_specs/tiny.yaml" in said
     assert f"run.json's submission {tmp_path / 'gone' / 'good'} is not here: read submissions/good" in said
+    filed = evabench("add-result", str(copy), "--submission", "submissions/good", "--results", "results",
+                     "--sample", "1", "--partial")  # fmt: skip
+    assert filed.returncode == 0, filed.stdout + filed.stderr
+    assert (here / "results" / "tiny" / "good" / "summary.json").is_file()
     spec = here / "benchmark_specs" / "tiny.yaml"
     spec.write_text(spec.read_text().replace("seed:", "seed: 1 #", 1))  # another spec of that name
     other = verify()

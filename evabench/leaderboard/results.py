@@ -367,9 +367,10 @@ def read_submission(path: Path) -> tuple[Submission, dict[str, Any]]:
 def check_filable(run: Path, partial: bool = False, spec_path: Path | None = None) -> Coverage:
     """What the finished run in `run` covers; an error if it holds no episode, or is partial and `partial` is off.
 
-    The spec is `spec_path`, else the one the run names (run.json's `spec_path`), as `evabench verify` reads it.
+    The spec is `spec_path`, else the one the run names (run.json's `spec_path`, else this checkout's of the
+    summary's name), as `evabench verify` reads it.
     """
-    from evabench.audit.runfolder import load_run
+    from evabench.audit.runfolder import load_run, spec_path_of
     from evabench.harness.work import all_died_with_their_workers
 
     summary, manifest, records, problems = load_run(run)
@@ -385,7 +386,7 @@ def check_filable(run: Path, partial: bool = False, spec_path: Path | None = Non
             f"(its error: '{records[0]['error']}'), so it measures no policy and is not added; "
             "find what kills the worker, then run it again"
         )
-    coverage = plan_coverage(load_spec(spec_path or Path(manifest["spec_path"])), manifest, records)
+    coverage = plan_coverage(load_spec(spec_path or spec_path_of(run, manifest, summary)), manifest, records)
     if not coverage.complete and not partial:
         raise UserError(
             f"{run}: a partial run ({coverage.describe()}), not the whole spec, so it is not added: the leaderboard "
