@@ -340,3 +340,15 @@ def test_a_result_whose_episodes_all_died_with_their_workers_is_not_verified(tmp
     report = verify_run(run, 0)
     assert not report.ok
     assert f"episodes.jsonl: all {len(records)} episodes died with their worker processes" in report.problems[-1]
+
+
+def test_a_summary_that_names_no_submission_gets_no_stand_in(tmp_path, monkeypatch):
+    """With no name to look up, no folder stands in (not submissions/ itself): the error names the recorded path."""
+    from evabench.audit.runfolder import submission_path_of
+
+    manifest = {"submission_path": str(tmp_path / "gone")}
+    (tmp_path / "submissions").mkdir()
+    monkeypatch.chdir(tmp_path)
+    for summary in ({}, {"submission": {"name": 5}}, None):
+        with pytest.raises(UserError, match="gone is not here; name it with --submission"):
+            submission_path_of(tmp_path, manifest, summary)

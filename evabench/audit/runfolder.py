@@ -98,17 +98,20 @@ def manifest_path(run: Path, manifest: dict[str, Any], key: str, instead: Path |
 
 
 def named(summary: Any, part: str) -> str:
-    """The name the summary gives its spec or submission ('' where it gives none)."""
+    """The name the summary gives its spec or submission ('' where it gives none, or no text)."""
     entry = summary.get(part) if isinstance(summary, dict) else None
-    return str(entry.get("name", "")) if isinstance(entry, dict) else ""
+    name = entry.get("name") if isinstance(entry, dict) else None
+    return name if isinstance(name, str) else ""
 
 
 def spec_path_of(run: Path, manifest: dict[str, Any], summary: Any) -> Path:
     """The run's spec: the path run.json records, else (a run made in another checkout: every leaderboard
     result) this checkout's spec of the summary's name, which the caller holds to the summary's hash."""
-    return manifest_path(run, manifest, "spec_path", Path("benchmark_specs") / f"{named(summary, 'spec')}.yaml")
+    name = named(summary, "spec")
+    return manifest_path(run, manifest, "spec_path", Path("benchmark_specs") / f"{name}.yaml" if name else None)
 
 
 def submission_path_of(run: Path, manifest: dict[str, Any], summary: Any) -> Path:
     """The run's submission: the path run.json records, else this checkout's of the summary's name."""
-    return manifest_path(run, manifest, "submission_path", Path("submissions") / named(summary, "submission"))
+    name = named(summary, "submission")
+    return manifest_path(run, manifest, "submission_path", Path("submissions") / name if name else None)

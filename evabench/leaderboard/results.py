@@ -263,11 +263,13 @@ def flat_layout_problem(folder: Path) -> str:
 
 def summary_spec_name(path: Path) -> str | None:
     """The spec name a summary.json names, if it can be read; None otherwise."""
+    from evabench.audit.runfolder import named
+
     try:
-        name = json.loads(path.read_text(encoding="utf-8"))["spec"]["name"]
-    except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError):
+        summary = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError):
         return None
-    return name if isinstance(name, str) else None
+    return named(summary, "spec") or None
 
 
 def check_result(folder: Path, specs: dict[str, Spec]) -> tuple[Result | None, list[str]]:
