@@ -38,8 +38,7 @@ def kill_idle_worker_after(monkeypatch, executor_class, episodes, pid_of):
         out = original(self)
         count[0] += 1
         if count[0] == episodes:
-            seats = getattr(self, "lanes", None) or self.slots
-            idle = [seat for seat in seats if seat.job is None]
+            idle = [seat for seat in self.seats if seat.job is None]
             assert idle, "no worker idle here"
             pid = pid_of(self, idle[0])
             os.kill(pid, signal.SIGKILL)

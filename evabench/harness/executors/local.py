@@ -22,7 +22,7 @@ from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
 from evabench.errors import UserError
-from evabench.harness.executors.routing import Seat, TaskQueue, hand_out
+from evabench.harness.executors.routing import Dispatch, Seat, TaskQueue, hand_out
 from evabench.harness.signals import sigint_ignored_by_children
 from evabench.harness.work import (
     POLICY_CLOSE_TIMEOUT,
@@ -36,8 +36,6 @@ from evabench.harness.work import (
     share_the_cpus,
     start_worker,
 )
-
-MAX_ATTEMPTS = 2
 
 
 class InlineExecutor:
@@ -204,17 +202,13 @@ class _Lane(Seat):
         return f"worker process {self.process.pid} {how}"
 
 
-class ProcessExecutor:
+class ProcessExecutor(Dispatch):
     def __init__(self, config: WorkerConfig, workers: int):
         self.config, self.workers = config, workers
-        self.lanes = [_Lane(config, workers) for _ in range(workers)]
-        self.queue = TaskQueue()
-        self.attempts: dict[str, int] = {}
-        self.done: deque[tuple[Job, Any]] = deque()
-        self.replaced = 0
+        super().__init__([_Lane(config, workers) for _ in range(workers)])
         with loading_notice(config):
-            wait([lane.started for lane in self.lanes])
-        for lane in self.lanes:
+            wait([lane.started for lane in self.seats])
+        for lane in self.seats:
             try:
                 failure = lane.started.result()
             except BrokenProcessPool:
@@ -223,18 +217,12 @@ class ProcessExecutor:
                 self._stop(CLOSE_TIMEOUT)
                 raise UserError(failure)
 
-    def submit(self, job: Job) -> None:
-        self.queue.put(job)
-
-    def pending(self) -> int:
-        return len(self.queue) + sum(lane.job is not None for lane in self.lanes) + len(self.done)
-
     def next_completed(self) -> tuple[Job, Any]:
         while not self.done:
-            for lane in list(self.lanes):
+            for lane in list(self.seats):
                 if lane.future is None and lane.dead():  # died between jobs: replaced before it gets one
                     self._replace(lane, None)
-            for lane, job in hand_out(self.lanes, self.queue):
+            for lane, job in hand_out(self.seats, self.queue):
                 try:
                     lane.future = lane.pool.submit(_run, job)
                 except BrokenProcessPool:  # died a moment ago, between jobs: the job never reached it
@@ -242,8 +230,8 @@ class ProcessExecutor:
                     self.queue.put_first(job)
                     self._replace(lane, None)
                     continue
-                self.attempts[job.key] = self.attempts.get(job.key, 0) + 1
-            running = {lane.future: lane for lane in self.lanes if lane.future is not None}
+                self.began(job)
+            running = {lane.future: lane for lane in self.seats if lane.future is not None}
             if not running:
                 continue
             finished, _ = wait(list(running), return_when=FIRST_COMPLETED)
@@ -266,31 +254,25 @@ class ProcessExecutor:
         death = lane.death()
         lane.pool.shutdown(wait=False, cancel_futures=True)
         if not lane.loaded():  # a fresh worker, after one died: not a job's fault, and not one to retry forever
-            self.lanes.remove(lane)
+            self.seats.remove(lane)
             raise UserError(
                 f"{death} while loading the policy; the episodes recorded so far are intact, continue with --resume"
             )
-        self.lanes[self.lanes.index(lane)] = _Lane(self.config, self.workers, lane.builds)
-        self.replaced += 1
+        self.seats[self.seats.index(lane)] = _Lane(self.config, self.workers, lane.builds)
         if job is None:
+            self.replaced += 1
             what = "between jobs; a fresh one takes its place"
-        elif self.attempts[job.key] >= MAX_ATTEMPTS:
-            what = f"running {job.key}, the second to die on it; a fresh one takes its place, {job.key} is an error"
-            self.done.append((job, job.failed(f"episode failed: its worker process died {MAX_ATTEMPTS} times")))
-        else:
+        elif self.lost(job, "its worker process"):
             what = f"running {job.key}; a fresh one takes its place and runs it again"
-            self.queue.put_first(job)
+        else:
+            what = f"running {job.key}, the second to die on it; a fresh one takes its place, {job.key} is an error"
         print(f"warning: {death} {what}", file=sys.stderr, flush=True)
-
-    def builds(self) -> list[int]:
-        """Scenes each worker has built (with those of the processes it replaced)."""
-        return [lane.builds for lane in self.lanes]
 
     def close(self, interrupted: bool = False) -> None:
         """Each idle worker closes its scenes and policy, then all stop. `interrupted`: a signal stops the run,
         so the busy ones are stopped at once (their episodes are not recorded: a resume runs them) and the idle
         ones get seconds to close."""
-        for lane in self.lanes:
+        for lane in self.seats:
             if lane.future is None and lane.dead() and not interrupted:
                 print(f"warning: {lane.death()} between jobs, after its last; nothing to run again",
                       file=sys.stderr, flush=True)  # fmt: skip
@@ -298,13 +280,13 @@ class ProcessExecutor:
 
     def _stop(self, timeout: float, interrupted: bool = False) -> None:
         closing = []
-        for lane in self.lanes:
+        for lane in self.seats:
             if lane.future is None and not lane.dead():
                 with contextlib.suppress(RuntimeError):  # its process died (BrokenProcessPool): nothing to close
                     closing.append(lane.pool.submit(_close_worker))
         # a worker that fails to close is reported by it, then shut down
         wait(closing, timeout=timeout)
-        for lane in self.lanes:
+        for lane in self.seats:
             if interrupted:
                 for process in list((getattr(lane.pool, "_processes", None) or {}).values()):
                     _kill(process)

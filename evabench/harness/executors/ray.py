@@ -15,12 +15,11 @@ import contextlib
 import os
 import sys
 import tempfile
-from collections import deque
 from typing import Any
 
 from evabench.errors import UserError
-from evabench.harness.executors.local import CLOSE_TIMEOUT, INTERRUPTED_CLOSE_TIMEOUT, MAX_ATTEMPTS
-from evabench.harness.executors.routing import Seat, TaskQueue, hand_out
+from evabench.harness.executors.local import CLOSE_TIMEOUT, INTERRUPTED_CLOSE_TIMEOUT
+from evabench.harness.executors.routing import Dispatch, Seat, hand_out
 from evabench.harness.work import (
     Job,
     WorkerConfig,
@@ -186,7 +185,7 @@ def token_source() -> str | None:
     return "~/.ray/auth_token" if os.path.isfile(default) else None
 
 
-class RayExecutor:
+class RayExecutor(Dispatch):
     def __init__(self, config: WorkerConfig, workers: int, address: str | None = None,
                  timeout: float = CONNECT_TIMEOUT):  # fmt: skip
         try:
@@ -214,13 +213,9 @@ class RayExecutor:
         pinned = {"runtime_env": {"env_vars": dict(numerics.PINS)}} if numerics.pinned() else {}
         self.actor_class = ray.remote(num_cpus=1, max_restarts=0, **pinned)(_ActorWorker)
         self.workers_here = workers if self.owns_cluster else 1  # on a cluster of its own, all on this machine
-        self.slots = [_Slot(self.actor_class.remote(config, self.workers_here)) for _ in range(workers)]
-        self.queue = TaskQueue()
-        self.attempts: dict[str, int] = {}
-        self.done: deque[tuple[Job, Any]] = deque()
-        self.replaced = 0
+        super().__init__([_Slot(self.actor_class.remote(config, self.workers_here)) for _ in range(workers)])
         with loading_notice(config):
-            answers = [slot.actor.started.remote() for slot in self.slots]
+            answers = [slot.actor.started.remote() for slot in self.seats]
             ray.wait(answers, num_returns=len(answers))
         for answer in answers:
             try:
@@ -231,19 +226,13 @@ class RayExecutor:
                 self.close()
                 raise UserError(failure)
 
-    def submit(self, job: Job) -> None:
-        self.queue.put(job)
-
-    def pending(self) -> int:
-        return len(self.queue) + sum(slot.job is not None for slot in self.slots) + len(self.done)
-
     def next_completed(self) -> tuple[Job, Any]:
         ray = self.ray
         while not self.done:
-            for slot, job in hand_out(self.slots, self.queue):
-                self.attempts[job.key] = self.attempts.get(job.key, 0) + 1
+            for slot, job in hand_out(self.seats, self.queue):
+                self.began(job)
                 slot.ref = slot.actor.run.remote(job)
-            running = {slot.ref: slot for slot in self.slots if slot.job is not None}
+            running = {slot.ref: slot for slot in self.seats if slot.job is not None}
             (ref,), _ = ray.wait(list(running), num_returns=1)
             slot = running[ref]
             job, slot.job, slot.ref = slot.job, None, None
@@ -251,15 +240,12 @@ class RayExecutor:
                 result, slot.state = ray.get(ref)
             except (ray.exceptions.RayActorError, ray.exceptions.WorkerCrashedError):
                 # whether it died running the job or idle before it, Ray does not say: the job runs again
-                self.replaced += 1
                 fresh = _Slot(self.actor_class.remote(self.config, self.workers_here), slot.builds)
-                self.slots[self.slots.index(slot)] = fresh
-                if self.attempts[job.key] >= MAX_ATTEMPTS:
-                    self.done.append((job, job.failed(f"episode failed: its Ray worker died {MAX_ATTEMPTS} times")))
-                    then = f"{job.key}, the second to die on it, is an error"
-                else:
-                    self.queue.put_first(job)
+                self.seats[self.seats.index(slot)] = fresh
+                if self.lost(job, "its Ray worker"):
                     then = f"{job.key} runs again"
+                else:
+                    then = f"{job.key}, the second to die on it, is an error"
                 print(f"warning: a Ray worker died before finishing {job.key}; a fresh one takes its place and "
                       f"{then}", file=sys.stderr, flush=True)  # fmt: skip
             except WorkerNotStarted as exc:  # a fresh actor whose policy no longer loads
@@ -268,17 +254,13 @@ class RayExecutor:
                 self.done.append((job, result))
         return self.done.popleft()
 
-    def builds(self) -> list[int]:
-        """Scenes each actor has built (with those of the actors it replaced)."""
-        return [slot.builds for slot in self.slots]
-
     def close(self, interrupted: bool = False) -> None:
         """As ProcessExecutor.close: `interrupted` gives the idle actors seconds to close, and kills the rest."""
-        closing = [slot.actor.close.remote() for slot in self.slots if slot.job is None]
+        closing = [slot.actor.close.remote() for slot in self.seats if slot.job is None]
         if closing:
             timeout = INTERRUPTED_CLOSE_TIMEOUT if interrupted else CLOSE_TIMEOUT
             self.ray.wait(closing, num_returns=len(closing), timeout=timeout)
-        for slot in self.slots:
+        for slot in self.seats:
             self.ray.kill(slot.actor)
         if self.owns_cluster:
             self.ray.shutdown()

@@ -10,9 +10,14 @@ Which worker runs a job never changes its result, only what it costs.
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Collection, Iterator, Sequence
+from typing import Any
 
 from evabench.harness.work import Job, WorkerState
+
+MAX_ATTEMPTS = 2
+"""Runs of one episode before the deaths of its workers make it an error."""
 
 Task = tuple[str, int]
 
@@ -80,3 +85,39 @@ def hand_out(seats: Sequence[Seat], queue: TaskQueue) -> Iterator[tuple[Seat, Jo
             elsewhere = set().union(*(other.holds() for other in seats if other is not seat))
             seat.job = queue.take(seat.state.tasks, elsewhere)
             yield seat, seat.job
+
+
+class Dispatch:
+    """What an executor of worker seats keeps: the jobs waiting, each job's runs so far, the results not yet
+    taken and the workers replaced. Its `seats` are the workers it hands jobs to."""
+
+    def __init__(self, seats: list):
+        self.seats = seats
+        self.queue = TaskQueue()
+        self.attempts: dict[str, int] = {}
+        self.done: deque[tuple[Job, Any]] = deque()
+        self.replaced = 0
+
+    def submit(self, job: Job) -> None:
+        self.queue.put(job)
+
+    def pending(self) -> int:
+        return len(self.queue) + sum(seat.job is not None for seat in self.seats) + len(self.done)
+
+    def began(self, job: Job) -> None:
+        """`job` has reached a worker: one more run of it."""
+        self.attempts[job.key] = self.attempts.get(job.key, 0) + 1
+
+    def lost(self, job: Job, its_worker: str) -> bool:
+        """`job`'s worker died running it: it runs once more, first, or, its `MAX_ATTEMPTS`-th such death, is
+        recorded as an error ("episode failed: {its_worker} died 2 times"). True when it runs again."""
+        self.replaced += 1
+        if self.attempts[job.key] >= MAX_ATTEMPTS:
+            self.done.append((job, job.failed(f"episode failed: {its_worker} died {MAX_ATTEMPTS} times")))
+            return False
+        self.queue.put_first(job)
+        return True
+
+    def builds(self) -> list[int]:
+        """Scenes each worker has built (with those of the workers it replaced)."""
+        return [seat.builds for seat in self.seats]
