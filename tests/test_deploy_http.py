@@ -373,19 +373,31 @@ print("tensorflow", tf.__version__)
 '''
 
 
+TENSORFLOW = "tensorflow-cpu==2.22.0"
+"""The TensorFlow the image conventions are held to (the newest on 2026-12-25), pinned so that a new release
+cannot change what this test compares against."""
+
+
 @pytest.fixture(scope="module")
-def tensorflow_python(tmp_path_factory):
-    """A throwaway venv with TensorFlow (CPU; about 1.6 GB, a minute to install), which evabench does not pin."""
-    venv = tmp_path_factory.mktemp("tensorflow") / "venv"
-    subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, timeout=300)
-    python = venv / "bin" / "python"
+def tensorflow_python(request):
+    """A venv with TensorFlow (CPU; about 1.6 GB, a minute to install), which evabench does not depend on; kept
+    in pytest's cache folder (.pytest_cache/d/) by its pin, so that it is installed once per checkout. A venv
+    whose install did not finish is never used: it is built beside and renamed into place."""
+    folder = request.config.cache.mkdir(TENSORFLOW.replace("==", "-"))
+    python = folder / "venv" / "bin" / "python"
+    if python.is_file():
+        return python
+    building = folder / "building"
+    shutil.rmtree(building, ignore_errors=True)
+    subprocess.run([sys.executable, "-m", "venv", str(building)], check=True, timeout=300)
     pip = subprocess.run(
-        [str(python), "-m", "pip", "install", "-q", "tensorflow-cpu>=2.16,<3"],
+        [str(building / "bin" / "python"), "-m", "pip", "install", "-q", TENSORFLOW],
         capture_output=True,
         text=True,
         timeout=1200,
     )
-    assert pip.returncode == 0, "pip could not install tensorflow-cpu: " + (pip.stderr or pip.stdout)[-2000:]
+    assert pip.returncode == 0, f"pip could not install {TENSORFLOW}: " + (pip.stderr or pip.stdout)[-2000:]
+    building.rename(folder / "venv")
     return python
 
 
