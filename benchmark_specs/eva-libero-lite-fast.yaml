@@ -1,11 +1,16 @@
-# eva-libero-lite (version 2) drawn with the fast render profile: the same
+# eva-libero-lite (version 3) drawn with the fast render profile: the same
 # seed, suites, variations and budgets, so clean and random episodes pair one
 # for one with the lite spec's (same init states, same parameters) and only the
 # drawing differs (no anti-aliasing, no mirror reflections, meshes clustered at
 # 3 mm, boxes of 4x4 quads; physics is the same). What the profile changes in
 # a policy's failure rates is the difference between the two specs' results.
+# Version 2 (2026-12-25): the fast profile's current version (3) instead of
+# version 1: the observation taken at robosuite's instant (version 1 took it
+# one physics substep later), sRGB mipmaps computed on the CPU and the
+# numerics pinned, so that the result re-runs bit for bit on any x86-64-v3
+# CPU; it pairs with eva-libero-lite version 3.
 name: eva-libero-lite-fast
-version: 1
+version: 2
 seed: 20261214
 description: >
   LIBERO-Object, all 10 tasks, init states 0-9 (never in the visuomotor
@@ -17,7 +22,6 @@ description: >
 render:
   backend: egl
   profile: fast
-  profile_version: 1      # observed at the step's end, as its committed results were recorded
 
 suites:
   libero_object:

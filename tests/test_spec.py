@@ -190,13 +190,16 @@ def test_yaml_is_loaded_safely(tmp_path):
 def test_cli_validate_exit_codes(spec_writer):
     bad = spec_writer(lambda raw: raw["variations"]["illumination"]["params"]["sigma"].update(low=-0.1))
     cmd = [sys.executable, "-m", "evabench.cli", "validate", str(SMOKE), str(STANDARD)]
-    ok = subprocess.run([*cmd, str(SPECS / "eva-libero-lite-fast.yaml")], capture_output=True, text=True)
+    # the pilot's spec names the fast profile's version 1, which its cited run was drawn with
+    fast = [str(SPECS / "eva-libero-lite-fast.yaml"), str(SPECS / "eva-libero-ablations-pilot.yaml")]
+    ok = subprocess.run([*cmd, *fast], capture_output=True, text=True)
     assert ok.returncode == 0, ok.stderr
-    assert ok.stdout.count("ok: ") == 3
+    assert ok.stdout.count("ok: ") == 4
     lines = ok.stdout.splitlines()
     # each says how it draws, observes and computes
     assert "stock profile v3 (observed when LIBERO observes; numerics pinned to x86-64-v3)" in lines[0]
-    assert "fast profile v1 (observed at step end)" in lines[2]
+    assert "fast profile v3 (observed when LIBERO observes; numerics pinned to x86-64-v3)" in lines[2]
+    assert "fast profile v1 (observed at step end)" in lines[3]
     failed = subprocess.run([*cmd, str(bad)], capture_output=True, text=True)
     assert failed.returncode == 2
     assert "smoke.yaml: variations.illumination.params.sigma.low: must be > 0 (got -0.1)" in failed.stderr
