@@ -258,9 +258,8 @@ class ProcessExecutor(Dispatch):
             raise UserError(
                 f"{death} while loading the policy; the episodes recorded so far are intact, continue with --resume"
             )
-        self.seats[self.seats.index(lane)] = _Lane(self.config, self.workers, lane.builds)
+        self.replace(lane, _Lane(self.config, self.workers, lane.builds))
         if job is None:
-            self.replaced += 1
             what = "between jobs; a fresh one takes its place"
         elif self.lost(job, "its worker process"):
             what = f"running {job.key}; a fresh one takes its place and runs it again"

@@ -240,8 +240,7 @@ class RayExecutor(Dispatch):
                 result, slot.state = ray.get(ref)
             except (ray.exceptions.RayActorError, ray.exceptions.WorkerCrashedError):
                 # whether it died running the job or idle before it, Ray does not say: the job runs again
-                fresh = _Slot(self.actor_class.remote(self.config, self.workers_here), slot.builds)
-                self.seats[self.seats.index(slot)] = fresh
+                self.replace(slot, _Slot(self.actor_class.remote(self.config, self.workers_here), slot.builds))
                 if self.lost(job, "its Ray worker"):
                     then = f"{job.key} runs again"
                 else:

@@ -88,15 +88,14 @@ def hand_out(seats: Sequence[Seat], queue: TaskQueue) -> Iterator[tuple[Seat, Jo
 
 
 class Dispatch:
-    """What an executor of worker seats keeps: the jobs waiting, each job's runs so far, the results not yet
-    taken and the workers replaced. Its `seats` are the workers it hands jobs to."""
+    """What an executor of worker seats keeps: the jobs waiting, each job's runs so far and the results not
+    yet taken. Its `seats` are the workers it hands jobs to."""
 
     def __init__(self, seats: list):
         self.seats = seats
         self.queue = TaskQueue()
         self.attempts: dict[str, int] = {}
         self.done: deque[tuple[Job, Any]] = deque()
-        self.replaced = 0
 
     def submit(self, job: Job) -> None:
         self.queue.put(job)
@@ -108,10 +107,13 @@ class Dispatch:
         """`job` has reached a worker: one more run of it."""
         self.attempts[job.key] = self.attempts.get(job.key, 0) + 1
 
+    def replace(self, seat: Seat, fresh: Seat) -> None:
+        """A fresh worker takes the seat of one that died."""
+        self.seats[self.seats.index(seat)] = fresh
+
     def lost(self, job: Job, its_worker: str) -> bool:
         """`job`'s worker died running it: it runs once more, first, or, its `MAX_ATTEMPTS`-th such death, is
         recorded as an error ("episode failed: {its_worker} died 2 times"). True when it runs again."""
-        self.replaced += 1
         if self.attempts[job.key] >= MAX_ATTEMPTS:
             self.done.append((job, job.failed(f"episode failed: {its_worker} died {MAX_ATTEMPTS} times")))
             return False
