@@ -24,11 +24,14 @@ its load, the GL renderer and the date, so a table can be read against its condi
   feasible  the oracle inside the search (protocol.feasibility): a search's candidates on LIBERO-Spatial task 1
             (the ablation spec's rotation space) by the visuomotor-spatial policy, without the check and with
             it, two whole runs taken in turn: seconds per candidate, and the oracle's episode against the policy's
+  demos     an oracle demonstration recorded whole against one keeping every 3rd step (`evabench demos --every
+            3`: the cameras draw only at the kept steps), in one process, taken in turn
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import datetime as dt
 import json
 import os
@@ -50,7 +53,7 @@ from evabench.sim.render import PROFILES, STOCK_DRAWING, Camera, Drawing
 
 REPO = Path(__file__).resolve().parents[1]
 SECTIONS = ("step", "reset", "render", "profiles", "batch", "memory", "workers", "digests", "physics", "pins",
-            "feasible")  # fmt: skip
+            "feasible", "demos")  # fmt: skip
 SUITE, TASK = "libero_object", 0
 SIZE = 128
 
@@ -697,6 +700,43 @@ def bench_feasible(repeats: int) -> None:
         f"included): {plain_wall:.0f} s without, {checked_wall:.0f} s with"
     )
     print(f"  the same candidates and policy episodes both ways: {'yes' if same else 'NO'}")
+
+
+def bench_demos(repeats: int) -> None:
+    """One oracle demonstration recorded whole and keeping every 3rd step (`evabench demos --every 3`), in turn,
+    in one process (scenes built once): the kept steps are the whole one's at those indices."""
+    import h5py
+
+    from evabench.data import demos
+
+    suite, task, init = "libero_spatial", 0, 10
+    plan = demos.DemoPlan(suite=suite, tasks=(task,), inits=(init,), cameras=(Camera("agentview", SIZE, SIZE),
+                          Camera("wrist", SIZE, SIZE)), max_steps=220, seed=0, noise=0.1, profile="fast",
+                          profile_version=PROFILES["fast"].version)  # fmt: skip
+    plans = {1: plan, 3: dataclasses.replace(plan, every=3)}
+    collectors = {n: demos.Collector(p) for n, p in plans.items()}
+    folder = Path(tempfile.mkdtemp(prefix="evabench-bench-"))
+    job = demos.DemoJob(task, init)
+    try:
+        whole, third = interleaved(lambda: collectors[1].collect(job, folder / "1"),
+                                   lambda: collectors[3].collect(job, folder / "3"), max(1, repeats // 5))  # fmt: skip
+        with h5py.File(folder / "1" / demos.EPISODES_DIR / job.file, "r") as a, \
+                h5py.File(folder / "3" / demos.EPISODES_DIR / job.file, "r") as b:  # fmt: skip
+            same = all(np.array_equal(a["demo"][k][()][::3], b["demo"][k][()])
+                       for k in ("actions", "states", "obs/agentview_rgb", "obs/eye_in_hand_rgb"))  # fmt: skip
+            steps = int(a["demo"].attrs["num_samples"])
+    finally:
+        for collector in collectors.values():
+            collector.close()
+        shutil.rmtree(folder, ignore_errors=True)
+    print(f"\na demonstration ({suite} task {task}, init state {init}, fast profile, 2 cameras {SIZE}x{SIZE}, "
+          f"{steps} steps), one episode a call")  # fmt: skip
+    row("every step kept (drawn)", whole)
+    row("every 3rd step kept (--every 3)", third, whole, "of every step")
+    print(
+        f"  per step: {whole / steps * 1e3:.1f} ms against {third / steps * 1e3:.1f} ms; the kept steps the "
+        f"whole one's, bit for bit: {'yes' if same else 'NO'}"
+    )
 
 
 def main() -> None:

@@ -31,6 +31,7 @@ SIZE=${SIZE:-128}
 WORKERS=${WORKERS:-2}
 WORK=${WORK:-data/visuomotor}
 DEMO_INITS=${DEMO_INITS:-10-39}      # 0-9 and 40-49 stay unseen: eva-libero-lite(-clean) run on them
+DEMO_EVERY=${DEMO_EVERY:-1}          # keep every N-th step of a demonstration: the cameras draw only there
 DAGGER_INITS=${DAGGER_INITS:-10-19}
 DAGGER_ROUNDS=${DAGGER_ROUNDS:-1}
 DAGGER_BETA=${DAGGER_BETA:-0}
@@ -59,7 +60,7 @@ network=(--channels "$CHANNELS" --hidden "$HIDDEN")
 folders=()
 for suite in "${suites[@]}"; do
   "$EVABENCH" demos --suite "$suite" --inits "$DEMO_INITS" --size "$SIZE" --seed "$SEED" --noise "$NOISE" \
-    "${drawing[@]}" --workers "$WORKERS" --out "$(folder demos "$suite")"
+    --every "$DEMO_EVERY" "${drawing[@]}" --workers "$WORKERS" --out "$(folder demos "$suite")"
   folders+=("$(folder demos "$suite")")
 done
 if [ ! -f "$WORK/round0/train.json" ]; then

@@ -202,6 +202,49 @@ def test_noise_perturbs_what_is_executed_not_the_label(tmp_path):
     np.testing.assert_array_equal(labels[:, 6], executed[:, 6])  # the gripper is never perturbed
 
 
+def test_a_collection_that_keeps_every_third_step_is_the_full_ones_at_those_steps_and_draws_only_them(
+    tmp_path, monkeypatch
+):
+    """--every 3: the physics, the expert and the noise run every step, so steps 0, 3, 6, 9 are the full
+    collection's, bit for bit (images, states, labels, what was executed, proprioception); the cameras draw
+    those 4 observations only, not 12."""
+    from evabench.sim.render import SceneRenderer
+
+    drawn = []
+    real = SceneRenderer.render
+    monkeypatch.setattr(SceneRenderer, "render", lambda self, data: drawn.append(1) or real(self, data))
+    demos.collect(tiny_plan(inits=(3,), noise=0.3), tmp_path / "full")
+    full_draws = len(drawn)
+    demos.collect(tiny_plan(inits=(3,), noise=0.3, every=3), tmp_path / "every3")
+    assert (full_draws, len(drawn) - full_draws) == (12, 4)
+    name = demos.episode_name(1, 3)
+    with h5py.File(tmp_path / "full" / demos.EPISODES_DIR / name, "r") as a, \
+            h5py.File(tmp_path / "every3" / demos.EPISODES_DIR / name, "r") as b:  # fmt: skip
+        full, kept = a["demo"], b["demo"]
+        attrs = kept.attrs
+        assert (int(attrs["num_samples"]), int(attrs["every"]), int(attrs["episode_steps"])) == (4, 3, 12)
+        assert "every" not in full.attrs
+        for key in ("actions", "executed_actions", "states", "obs/agentview_rgb", "obs/eye_in_hand_rgb",
+                    "obs/joint_states", "obs/ee_states", "obs/gripper_states"):  # fmt: skip
+            assert kept[key].shape[0] == 4, key
+            np.testing.assert_array_equal(kept[key][()], full[key][()][::3], err_msg=key)
+    # the plan says so; a plan that keeps every step is written as before the option
+    assert json.loads((tmp_path / "every3" / demos.PLAN_FILE).read_text())["every"] == 3
+    assert "every" not in json.loads((tmp_path / "full" / demos.PLAN_FILE).read_text())
+    with pytest.raises(UserError, match="differs in: every"):
+        demos.prepare(tiny_plan(inits=(3,), noise=0.3), tmp_path / "every3")
+
+
+def test_a_dagger_round_cannot_skip_steps(tmp_path, capsys):
+    assert cli(["demos", "--suite", "libero_object", "--learner", str(TOY_LEARNER), "--every", "2",
+                "--out", str(tmp_path)]) != 0  # fmt: skip
+    assert "--every must be at least 1, and 1 with --learner" in capsys.readouterr().err
+    assert cli(["demos", "--suite", "libero_object", "--every", "0", "--out", str(tmp_path)]) != 0
+    assert "--every must be at least 1" in capsys.readouterr().err
+    with pytest.raises(UserError, match="a DAgger round keeps every step"):
+        demos.Collector(tiny_plan(cameras=(), learner=str(TOY_LEARNER), every=2))
+
+
 def test_dagger_round_executes_the_learner_and_keeps_the_oracles_labels(tmp_path):
     from evabench.submission import load_submission
 

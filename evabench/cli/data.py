@@ -47,6 +47,9 @@ def register_demos(subparsers) -> None:
     p.add_argument("--learner", help="submission folder: collect a DAgger round with it acting")
     p.add_argument("--beta", type=float, default=0.0, help="DAgger: probability a step executes the expert's action")
     p.add_argument("--successes-only", action="store_true", help="leave failed episodes out of the task files")
+    p.add_argument("--every", type=int, default=1, metavar="N",
+                   help="keep every N-th step: the cameras draw only there, about 1/N of the drawing (not with "
+                        "--learner)")  # fmt: skip
     p.add_argument("--workers", type=int, default=1)
     p.set_defaults(handler=cmd_demos)
 
@@ -67,6 +70,8 @@ def cmd_demos(args) -> int:
     names = parse_cameras(args.cameras)
     if args.size < 8 or args.workers < 1 or args.noise < 0 or not 0 <= args.beta <= 1:
         raise UserError("--size must be at least 8, --workers at least 1, --noise >= 0, --beta in [0, 1]")
+    if args.every < 1 or (args.every > 1 and args.learner):
+        raise UserError("--every must be at least 1, and 1 with --learner: the learner acts on every step's images")
     if args.profile and args.antialias:
         raise UserError("--antialias: a render profile sets anti-aliasing itself; give --profile alone")
     if args.profile_version is not None and (args.profile, args.profile_version) not in PROFILE_VERSIONS:
@@ -94,13 +99,15 @@ def cmd_demos(args) -> int:
         beta=args.beta,
         keep_failures=not args.successes_only,
         learner_sha256=learner_sha,
+        every=args.every,
     )
     pin_if(plan.pinned)
     began = time.perf_counter()
     written = collect(plan, args.out, workers=args.workers)
     succeeded, steps = summarize(args.out, plan)
+    kept = f" kept, one in {plan.every}" if plan.every > 1 else ""
     print(
-        f"{len(plan.jobs())} episodes ({succeeded} succeeded, {steps} steps) in {len(written)} task files "
+        f"{len(plan.jobs())} episodes ({succeeded} succeeded, {steps} steps{kept}) in {len(written)} task files "
         f"under {args.out}; this call took {time.perf_counter() - began:.0f} s"
     )
     return 0

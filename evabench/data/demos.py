@@ -130,6 +130,11 @@ class DemoPlan:
     profile_version: int | None = None
     """The profile's version (evabench.sim.render.PROFILE_VERSIONS); plans written before it drew as version 2,
     and a plan naming version 2 is written as they were."""
+    every: int = 1
+    """Keep every n-th step of an episode (steps 0, n, 2n, ...): the cameras draw only there (the expert observes
+    none), so the collection costs about 1/n of the drawing, which is most of a step's time. The physics and the
+    expert still run every step, so the kept steps are a full collection's at those indices, bit for bit. Not
+    for a DAgger round: the learner acts on every step's images."""
 
     @property
     def render_profile(self) -> RenderProfile | None:
@@ -163,6 +168,8 @@ class DemoPlan:
         for name in ("spec", "spec_hash", "episodes", "keep_per_group", "profile", "profile_version"):
             if not data[name]:
                 del data[name]
+        if data["every"] == 1:
+            del data["every"]
         if data["observed_at"] == "step_end":
             del data["observed_at"]
         if data.get("profile_version") == 2:  # what a plan that names no version draws: the same plan
@@ -183,9 +190,10 @@ class _Recorder:
         self.steps: list[dict[str, Any]] = []
         self.queue: list[np.ndarray] = []
         self.rng = np.random.default_rng(0)
+        self.calls = 0
 
     def start(self, rng: np.random.Generator) -> None:
-        self.rng, self.steps, self.queue = rng, [], []
+        self.rng, self.steps, self.queue, self.calls = rng, [], [], 0
 
     def reset(self, task: TaskContext) -> None:
         self.expert.reset(task)
@@ -205,6 +213,9 @@ class _Recorder:
         if self.plan.noise > 0:
             executed = executed.copy()
             executed[:6] = np.clip(executed[:6] + self.rng.normal(0.0, self.plan.noise, 6), -1.0, 1.0)
+        self.calls += 1
+        if (self.calls - 1) % self.plan.every:
+            return executed
         self.steps.append(
             {
                 "images": {name: image.copy() for name, image in observation.images.items()},
@@ -229,6 +240,8 @@ class Collector:
             learner = load_submission(plan.learner).load_policy().policy
             if tuple(learner.interface.cameras) != plan.cameras:
                 raise UserError(f"the learner {plan.learner} observes other cameras than the plan records")
+        if plan.every > 1 and plan.learner is not None:
+            raise UserError("a DAgger round keeps every step (every: 1): its learner acts on every step's images")
         self.plan = plan
         self.recorder = _Recorder(plan, OraclePolicy(), learner)
         self.scenes: dict[int, Any] = {}
@@ -285,6 +298,7 @@ class Collector:
             max_steps=plan.max_steps,
             observer=keep_state,
             wait_steps=plan.wait_steps,
+            draw_every=plan.every,
         )
         if result.error is not None:
             raise RuntimeError(f"task {task} init {init}: {result.error}")
@@ -296,12 +310,14 @@ class Collector:
             "steps": len(steps),
             "seconds": round(time.perf_counter() - began, 3),
         }
+        if plan.every > 1:
+            record.update(every=plan.every, episode_steps=result.steps)
         if job.variation in ("illumination", "patch"):  # the oracle sees no camera: the clean trajectory, varied
             record["pair"] = json.dumps({"task": task, "init": init, "variation": None})
         if job.variation is not None:
             record.update(variation=job.variation, params=json.dumps(list(job.params or ())), source=job.source or "",
                           applied=json.dumps(result.start.applied, sort_keys=True, default=_plain))  # fmt: skip
-        write_episode(folder / EPISODES_DIR / job.file, steps, states[: len(steps)], record)
+        write_episode(folder / EPISODES_DIR / job.file, steps, states[:: plan.every][: len(steps)], record)
         return record
 
     def close(self) -> None:
@@ -424,6 +440,7 @@ def plan_from_json(data: dict[str, Any]) -> DemoPlan:
             for job in data.get("episodes", ())
         ),
         keep_per_group=data.get("keep_per_group"),
+        every=int(data.get("every", 1)),
         profile=data.get("profile"),
         observed_at=data.get("observed_at", "step_end"),
         profile_version=data.get("profile_version"),

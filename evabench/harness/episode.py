@@ -101,6 +101,9 @@ class _Running:
     privileged: bool
     draws: bool
     """Whether the policy observes a camera (the oracle in a policy's scene does not: nothing is drawn)."""
+    draw_every: int = 1
+    """Draw the cameras only for the observations at every n-th step (a demonstration that keeps those steps
+    alone: its privileged expert needs no image in between)."""
     actions: list[np.ndarray] = field(default_factory=list)
     eef: list[np.ndarray] = field(default_factory=list)
     states: list[str] = field(default_factory=list)
@@ -111,13 +114,14 @@ class _Running:
     success: bool = False
 
     @classmethod
-    def begin(cls, scene, policy, task, init_index, variation, params, max_steps, wait_steps) -> _Running:
+    def begin(cls, scene, policy, task, init_index, variation, params, max_steps, wait_steps,
+              draw_every: int = 1) -> _Running:  # fmt: skip
         """Reset the scene to the episode's start and let it settle (the policy is not reset here)."""
         start = scene.reset(init_index, variation, params)
         scene.settle(wait_steps)
         interface = policy.interface
         episode = cls(scene, task, start, max_steps, interface.execute_steps, interface.privileged,
-                      bool(interface.cameras))  # fmt: skip
+                      bool(interface.cameras), draw_every)  # fmt: skip
         episode.eef.append(scene.proprio()["eef_pos"])
         episode.states.append(scene.state_digest())
         return episode
@@ -133,7 +137,8 @@ class _Running:
 
     def observe(self):
         """The observation handed to the policy now, its digest noted."""
-        observation = self.scene.observe(privileged=self.privileged, images=self.draws)
+        drawn = self.draws and len(self.actions) % self.draw_every == 0
+        observation = self.scene.observe(privileged=self.privileged, images=drawn)
         self.seen.append(rec.observation_digest(observation))
         self.seen_at.append(len(self.actions))
         return observation
@@ -183,13 +188,15 @@ def run_episode(
     call_timeout: float | None = None,
     observer: Callable[[LiberoScene, int], None] | None = None,
     wait_steps: int = 0,
+    draw_every: int = 1,
 ) -> EpisodeResult:
     """Run one episode of `policy` in `scene`; never raises for a fault of the policy's.
 
-    `observer(scene, step)` is called after the reset (step 0) and after every step, e.g. to film it.
+    `observer(scene, step)` is called after the reset (step 0) and after every step, e.g. to film it. With
+    `draw_every` n, the policy's observations carry images only at steps 0, n, 2n, ... (see _Running.draw_every).
     """
     began = time.perf_counter()
-    episode = _Running.begin(scene, policy, task, init_index, variation, params, max_steps, wait_steps)
+    episode = _Running.begin(scene, policy, task, init_index, variation, params, max_steps, wait_steps, draw_every)
     calls, act_seconds = 0, 0.0
     if observer:
         observer(scene, 0)
