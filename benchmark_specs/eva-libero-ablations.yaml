@@ -22,8 +22,13 @@
 #   this machine (about 2 hours with 2 workers): its disk does not outlive a
 #   session, and a first version at 8 candidates x 20 generations (3,654
 #   episodes, about 6 hours) was lost with it part way.
+# Version 2 (2026-12-25): the fast profile's current version (3) instead of
+# version 1: the observation taken at robosuite's instant (version 1 took it
+# one physics substep later), sRGB mipmaps computed on the CPU and the
+# numerics pinned, so that the result replays bit for bit on any x86-64-v3
+# CPU (version 1's record kept clean actions only, to 12 decimals).
 name: eva-libero-ablations
-version: 1
+version: 2
 seed: 20261217
 description: >
   LIBERO-Spatial tasks 1, 2 and 6, init states 0-9 (never in the
@@ -38,7 +43,6 @@ description: >
 render:
   backend: egl
   profile: fast
-  profile_version: 1      # observed at the step's end, as its committed results were recorded
 
 suites:
   libero_spatial:

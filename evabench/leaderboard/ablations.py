@@ -51,6 +51,8 @@ class Row:
     """Its Best rate counting feasible failures only, where known: from the oracle's labels inside the search
     (protocol.feasibility: its arms entry's `best.feasible`), else from `evabench feasibility`'s (the summary's
     `feasibility.arms`)."""
+    budget: int | None = None
+    """The generations its search may run."""
 
     @property
     def generations(self) -> float | None:
@@ -60,9 +62,12 @@ class Row:
 
     @property
     def stopped(self) -> str:
-        """How many of its tasks' searches the plateau rule ended ('' where none did)."""
-        flags = list(self.entry["stopped_early"].values())
-        return f"stopped early in {sum(flags)} of {len(flags)}" if any(flags) else ""
+        """How many of its tasks' searches the plateau rule ended before their budget ('' where none did): a rule
+        that fires after the last generation saved nothing."""
+        generations = self.entry["generations"]
+        early = [flag and (self.budget is None or generations[task] < self.budget)
+                 for task, flag in self.entry["stopped_early"].items()]  # fmt: skip
+        return f"stopped early in {sum(early)} of {len(early)}" if any(early) else ""
 
     @property
     def minutes(self) -> float | None:
@@ -205,11 +210,12 @@ def ablation_tables(summary: dict[str, Any], spec: Spec, paper: list[dict[str, A
                     table.paper_source, table.paper_setting = reported["source"], reported["setting"]
                 own = spec.protocol
                 table.rows.append(Row(METHOD, settings_text(own.optimized, own.early_stopping), searches[METHOD],
-                                      method_row[tid], feasible.get(METHOD)))  # fmt: skip
+                                      method_row[tid], feasible.get(METHOD), own.optimized.generations))  # fmt: skip
                 for name in members:
                     arm = arms[name]
                     table.rows.append(Row(name, settings_text(arm.optimized, arm.early_stopping), searches[name],
-                                          _paper_row(reported, tid, arm.paper), feasible.get(name)))  # fmt: skip
+                                          _paper_row(reported, tid, arm.paper), feasible.get(name),
+                                          arm.optimized.generations))  # fmt: skip
                 if not any(row.paper for row in table.rows):
                     table.paper_source = None
                 out.append(table)

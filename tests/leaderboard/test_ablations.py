@@ -270,3 +270,13 @@ def test_a_search_that_checks_feasibility_shows_each_arms_best_feasible_and_firs
         assert budget[name][-1] == (str(first) if first else "none in 6 (none in 1 of 1 tasks)")
         assert summary["arms"]["libero_spatial"]["patch"][name]["first_feasible_failure"] == {"0": first}
     assert budget["random-search"][5] == "—"  # no Best phase: nothing to count
+
+
+def test_a_plateau_rule_that_fires_after_the_last_generation_did_not_stop_the_search_early():
+    """The summary flags a search the rule ended; one it ended after its last generation saved nothing, and the
+    tables do not call it stopped early (eva-libero-ablations v2: the method's task 6 ran all 10)."""
+    from evabench.leaderboard.ablations import Row
+
+    entry = {"generations": {"1": 6, "2": 6, "6": 10}, "stopped_early": {"1": True, "2": True, "6": True}}
+    assert Row("method", "", entry, budget=10).stopped == "stopped early in 2 of 3"
+    assert Row("method", "", {**entry, "stopped_early": {"1": False, "2": False, "6": True}}, budget=10).stopped == ""
