@@ -243,6 +243,8 @@ def test_a_dagger_round_cannot_skip_steps(tmp_path, capsys):
     assert "--every must be at least 1" in capsys.readouterr().err
     with pytest.raises(UserError, match="a DAgger round keeps every step"):
         demos.Collector(tiny_plan(cameras=(), learner=str(TOY_LEARNER), every=2))
+    with pytest.raises(UserError, match=r"for n of at least 1 \(every: 0\)"):  # a plan file, as --plan reads it
+        demos.plan_from_json({**tiny_plan().to_json(), "every": 0})
 
 
 def test_dagger_round_executes_the_learner_and_keeps_the_oracles_labels(tmp_path):

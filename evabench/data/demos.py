@@ -136,6 +136,12 @@ class DemoPlan:
     expert still run every step, so the kept steps are a full collection's at those indices, bit for bit. Not
     for a DAgger round: the learner acts on every step's images."""
 
+    def __post_init__(self) -> None:
+        if self.every < 1:
+            raise UserError(f"a plan keeps every n-th step for n of at least 1 (every: {self.every})")
+        if self.every > 1 and self.learner is not None:
+            raise UserError("a DAgger round keeps every step (every: 1): its learner acts on every step's images")
+
     @property
     def render_profile(self) -> RenderProfile | None:
         """The profile's version the plan draws with (a plan that names none: version 2), or None for no profile."""
@@ -240,8 +246,6 @@ class Collector:
             learner = load_submission(plan.learner).load_policy().policy
             if tuple(learner.interface.cameras) != plan.cameras:
                 raise UserError(f"the learner {plan.learner} observes other cameras than the plan records")
-        if plan.every > 1 and plan.learner is not None:
-            raise UserError("a DAgger round keeps every step (every: 1): its learner acts on every step's images")
         self.plan = plan
         self.recorder = _Recorder(plan, OraclePolicy(), learner)
         self.scenes: dict[int, Any] = {}
