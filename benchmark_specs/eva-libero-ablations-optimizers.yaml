@@ -8,10 +8,14 @@
 # - cma-fixed: CMA-ES with the paper's medium fixed step size (pycma);
 # - random-search: uniform samples over the box;
 # - tpe: Optuna's tree-structured Parzen estimator (multivariate, constant liar);
-# - gp: Optuna's Gaussian-process Bayesian optimization.
-# Drawn with the fast profile's current version, which observes when LIBERO
-# observes; the committed eva-libero-ablations result was recorded under
-# version 1, so compare arms within this spec, not across the two.
+# - gp: Optuna's Gaussian-process Bayesian optimization;
+# - cma-restarts: pycma's CMA-ES (step size adapted) that begins again from a
+#   fresh mean where a shorter plateau rule fires (at the earliest after 4
+#   generations), at most twice, within the same 10 generations.
+# Drawn with the fast profile's current version (3), as the committed
+# eva-libero-ablations result (version 2 of that spec) was: its Clean, Random,
+# the method's and random search's episodes are expected to be that result's
+# bit for bit, and cma-fixed is its fixed-medium run for all 10 generations.
 name: eva-libero-ablations-optimizers
 version: 1
 seed: 20261217
@@ -19,9 +23,10 @@ description: >
   LIBERO-Spatial tasks 1, 2 and 6, init states 0-9, object rotation over the
   paper's full space; drawn with the fast render profile. CMA-ES with
   learning-rate adaptation (6 candidates, at most 10 generations, early
-  stopping) beside four searches at the same budget of 60 candidates a task:
+  stopping) beside five searches at the same budget of 60 candidates a task:
   CMA-ES with a fixed step size, random search, Optuna's TPE and its
-  Gaussian-process sampler, each search's 3 best configurations re-run.
+  Gaussian-process sampler, and CMA-ES with restarts, each search's 3 best
+  configurations re-run.
 
 render:
   backend: egl
@@ -63,3 +68,4 @@ protocol:
       random-search: {optimizer: random, early_stopping: {enabled: false}}
       tpe:           {optimizer: tpe, early_stopping: {enabled: false}}
       gp:            {optimizer: gp, early_stopping: {enabled: false}}
+      cma-restarts:  {optimizer: cma, restarts: 2, early_stopping: {window: 2, min_delta: 0.02, min_generations: 4}}

@@ -207,6 +207,10 @@ class OptimizerSettings:
     adapt_sigma: bool = True
     """False holds the step size at sigma0 while the covariance's shape still adapts (cma only: pycma's
     AdaptSigma), the paper's fixed-step-size ablation."""
+    restarts: int = 0
+    """CMA-ES with restarts (cma or cmaes): up to this many times, where the plateau rule fires the search
+    starts again from a mean drawn uniformly in the box at sigma0, sharing the generations left
+    (evabench.search.optimizer.Restarting); it stops early only once none is left."""
 
     @property
     def has_distribution(self) -> bool:
@@ -367,6 +371,9 @@ def _drop_later_defaults(protocol: dict[str, Any]) -> None:
     specs from before them keep their hashes (the ablation arms' own settings are all kept)."""
     if protocol["optimized"]["adapt_sigma"]:
         del protocol["optimized"]["adapt_sigma"]
+    for settings in (protocol["optimized"], *(arm["optimized"] for arm in protocol["ablation_arms"])):
+        if settings["restarts"] == 0:
+            del settings["restarts"]
     for name, default in (("ablation_arms", []), ("ablation_top_k", 0), ("sequential", None), ("feasibility", None)):
         if protocol[name] == default:
             del protocol[name]
@@ -546,6 +553,7 @@ class _Builder:
                          f"{optimized.optimizer} keeps no search distribution for the Best phase: it belongs in an "
                          "ablation arm")  # fmt: skip
         early_stopping = EarlyStopping(**body.get("early_stopping", {}))
+        self.check_restarts(optimized, early_stopping, [*where, "optimized"])
         objective = ObjectiveSettings(**body.get("objective", {}))
         if objective.failure_weight != "auto" and suites:
             longest = max(suites, key=lambda s: s.max_steps)
@@ -640,7 +648,15 @@ class _Builder:
             self.problem([*where, "lr_adapt"], "learning-rate adaptation needs optimizer: cmaes")
         if not settings.adapt_sigma and settings.optimizer != "cma":
             self.problem([*where, "adapt_sigma"], "a fixed step size needs optimizer: cma (pycma's AdaptSigma)")
+        if settings.restarts and not settings.has_distribution:
+            self.problem([*where, "restarts"], f"restarts are CMA-ES's (cma or cmaes), not {settings.optimizer}'s")
         return settings
+
+    def check_restarts(self, settings: OptimizerSettings, stopping: EarlyStopping, where: list[Any]) -> None:
+        """A search that restarts needs the plateau rule that restarts it."""
+        if settings.restarts and not stopping.enabled:
+            why = "the plateau rule is what restarts the search"
+            self.problem([*where, "restarts"], f"restarts need early_stopping enabled: {why}")
 
     def arm(self, name: str, body: dict[str, Any], optimized: OptimizerSettings, early_stopping: EarlyStopping,
             where: list[Any]) -> Arm:  # fmt: skip
@@ -652,4 +668,5 @@ class _Builder:
             changes = {"lr_adapt": False, "adapt_sigma": True, **changes}
         settings = self.optimizer(dataclasses.asdict(optimized) | changes, where)
         stopping = dataclasses.replace(early_stopping, **body.get("early_stopping", {}))
+        self.check_restarts(settings, stopping, where)
         return Arm(name=name, optimized=settings, early_stopping=stopping, paper=body.get("paper"))

@@ -1,5 +1,6 @@
 """Ablation arms (other searches beside a spec's own) and the Top phase, on a tiny spec with a state-only toy."""
 
+import dataclasses
 import json
 import shutil
 from collections import Counter
@@ -61,8 +62,9 @@ def test_specs_without_arms_keep_their_hash():
 
 def test_the_optimizers_spec_gives_every_arm_the_same_budget_on_the_ablation_specs_tasks():
     """eva-libero-ablations-optimizers: CMA-ES with a fixed step, random search, TPE and GP each search all 10
-    generations of 6 candidates a task (no early stopping) and re-run their 3 best, on eva-libero-ablations'
-    tasks, init states, variation and bounds, under the current fast profile."""
+    generations of 6 candidates a task (no early stopping), and CMA-ES with restarts spends them over up to three
+    runs; each re-runs its 3 best, on eva-libero-ablations' tasks, init states, variation and bounds, under the
+    current fast profile."""
     from evabench.harness.run import Campaign
 
     spec = load_spec(REPO / "benchmark_specs" / "eva-libero-ablations-optimizers.yaml")
@@ -70,13 +72,16 @@ def test_the_optimizers_spec_gives_every_arm_the_same_budget_on_the_ablation_spe
     assert (spec.suites, spec.variations, spec.seed) == (ablations.suites, ablations.variations, ablations.seed)
     assert spec.protocol.optimized == ablations.protocol.optimized  # the method's search, as there
     assert {a.name: a.optimized.optimizer for a in spec.protocol.ablation_arms} == {
-        "cma-fixed": "cma", "random-search": "random", "tpe": "tpe", "gp": "gp"}  # fmt: skip
-    assert all(not a.early_stopping.enabled for a in spec.protocol.ablation_arms)
+        "cma-fixed": "cma", "random-search": "random", "tpe": "tpe", "gp": "gp", "cma-restarts": "cma"}  # fmt: skip
+    *others, restarts = spec.protocol.ablation_arms
+    assert all(not a.early_stopping.enabled for a in others)
+    assert restarts.optimized.restarts == 2 and restarts.optimized.adapt_sigma and restarts.early_stopping.enabled
     assert (spec.render.profile, spec.render.profile_version, spec.render.observed_at) == ("fast", 3, "robosuite")
     plan = Campaign(spec).plan()
     arms = {row: plan.most[row].episodes for row in plan.most if row.startswith("optimized@")}
-    assert arms == {f"optimized@{a}": 3 * 6 * 10 for a in ("cma-fixed", "random-search", "tpe", "gp")}
-    assert all(plan.least[row].episodes == 3 * 6 * 10 for row in arms)  # none stops early
+    names = ("cma-fixed", "random-search", "tpe", "gp", "cma-restarts")
+    assert arms == {f"optimized@{a}": 3 * 6 * 10 for a in names}
+    assert all(plan.least[row].episodes == 3 * 6 * 10 for row in arms)  # none stops early (restarts use it all)
 
 
 def test_a_changed_arm_changes_the_spec_hash(tmp_path):
@@ -346,4 +351,124 @@ def test_an_optuna_arm_runs_its_search_in_a_real_run_and_resumes_to_the_same_epi
     assert len(lines) - len(cut) == 3 + 2 * 2  # TPE's second generation, and both searches' Top phases
     (part / "episodes.jsonl").write_text("".join(cut))
     run_benchmark(spec, GOOD, part, resume=True, frames=False)
+    assert comparable(part / "episodes.jsonl") == comparable(out / "episodes.jsonl")
+
+
+# --- CMA-ES with restarts ------------------------------------------------------
+
+
+def sphere(x, centre=0.5):
+    return -np.sum((x - centre) ** 2, axis=1)
+
+
+@pytest.mark.parametrize("optimizer", ["cma", "cmaes"])
+def test_a_restarting_search_asks_as_the_plain_one_until_it_restarts_then_from_a_fresh_mean_at_sigma0(optimizer):
+    from evabench.seeding import derive_rng
+
+    settings = OptimizerSettings(optimizer=optimizer, population=6, generations=8, sigma0=0.3, restarts=2)
+    restarting = make_optimizer(settings, 3, seed=21)
+    plain = make_optimizer(dataclasses.replace(settings, restarts=0), 3, seed=21)
+    for _ in range(3):
+        x = restarting.ask()
+        assert np.array_equal(x, plain.ask())
+        restarting.tell(x, sphere(x))
+        plain.tell(x, sphere(x))
+    assert not plain.restart()  # a search without restarts stops where the rule fires
+    assert restarting.restart()
+    fresh = restarting.distribution()
+    assert np.allclose(fresh.center, derive_rng(21, "restart", 1).uniform(-1, 1, 3))  # not where run 0 had got to
+    assert np.allclose(np.diag(fresh.cov), 0.3**2, rtol=1e-3)  # its step size begins again at sigma0
+    assert not np.allclose(fresh.center, plain.distribution().center, atol=0.05)
+    again = make_optimizer(settings, 3, seed=21)  # the same seed and fitness give the same restarts
+    for _ in range(3):
+        x = again.ask()
+        again.tell(x, sphere(x))
+    again.restart()
+    assert np.array_equal(again.ask(), restarting.ask())
+    assert restarting.restart() and not restarting.restart()  # at most `restarts` times
+
+
+def test_a_restarting_search_takes_best_from_the_run_that_ended_deepest_in_failure():
+    settings = OptimizerSettings(optimizer="cma", population=6, generations=8, sigma0=0.3, restarts=1)
+    search = make_optimizer(settings, 2, seed=4)
+    x = search.ask()
+    search.tell(x, np.full(6, 10.0))  # run 0 ends on failures
+    first = search.distribution()
+    search.restart()
+    assert np.array_equal(search.final_distribution().center, first.center)  # run 1 is not told yet
+    x = search.ask()
+    search.tell(x, np.full(6, 1.0))  # run 1 ends on successes
+    assert np.array_equal(search.final_distribution().center, first.center)
+    assert not np.array_equal(search.distribution().center, first.center)
+    x = search.ask()
+    search.tell(x, np.full(6, 11.0))  # ... until its last generation goes deeper than run 0's
+    assert np.array_equal(search.final_distribution().center, search.distribution().center)
+
+
+def test_restarts_need_cma_es_and_the_plateau_rule_that_restarts_them(tmp_path):
+    for arm, field, message in [
+        ({"optimizer": "random", "restarts": 1}, "arms.x.restarts", "are CMA-ES's (cma or cmaes), not random's"),
+        ({"restarts": 1, "early_stopping": {"enabled": False}}, "arms.x.restarts", "need early_stopping enabled"),
+        ({"restarts": -1}, "arms.x.restarts", "must be >= 0"),
+    ]:  # fmt: skip
+        path = write_variant(tmp_path, lambda raw, a=arm: raw["protocol"]["ablations"]["arms"].update(x=a), "bad.yaml")
+        with pytest.raises(SpecError) as caught:
+            load_spec(path)
+        assert "bad.yaml" in str(caught.value) and field in str(caught.value) and message in str(caught.value), caught
+
+
+def test_a_search_with_restarts_stops_early_only_once_its_restarts_are_spent():
+    from evabench.harness.cost import earliest_generations
+    from evabench.spec import EarlyStopping
+
+    stopping = EarlyStopping(window=2, min_delta=0.02, min_generations=3)
+    plain = OptimizerSettings(optimizer="cma", population=6, generations=20)
+    assert earliest_generations(plain, stopping) == 4
+    assert earliest_generations(dataclasses.replace(plain, restarts=2), stopping) == 12
+    assert earliest_generations(dataclasses.replace(plain, restarts=9), stopping) == 20
+
+
+def restarts_variant(tmp_path):
+    arm = {"restarts": 1, "generations": 4, "early_stopping": {"window": 1, "min_delta": 1.0, "min_generations": 1}}
+    return write_variant(tmp_path, lambda raw: raw["protocol"]["ablations"].update(arms={"restarts": arm}))
+
+
+@pytest.mark.slow
+def test_a_restarting_arm_begins_again_where_its_plateau_rule_fires_and_resumes_to_the_same_episodes(tmp_path):
+    """An arm whose plateau rule fires at every look (a rise of 1.0 in normalized fitness is never reached): it
+    runs the spec's own search for 2 generations, restarts from its derived mean, and stops at its budget of 4
+    (no second restart); the summary and the site's equal-budget table say so; a run cut inside the second run
+    resumes to the same episodes."""
+    from evabench.leaderboard.ablations import ablation_tables
+    from evabench.seeding import derive_rng, derive_seed
+
+    spec_path = restarts_variant(tmp_path)
+    out = tmp_path / "run"
+    summary = run_benchmark(spec_path, GOOD, out, frames=False)
+    records = list(rec.read_records(out / "episodes.jsonl"))
+    assert by(records, "restarts") == {"optimized": 12, "best": 2, "top": 2}
+    own = sorted((r["generation"], r["candidate"], tuple(r["params_normalized"])) for r in records
+                 if r.get("arm") is None and r["phase"] == "optimized")  # fmt: skip
+    arm = sorted((r["generation"], r["candidate"], tuple(r["params_normalized"])) for r in records
+                 if r.get("arm") == "restarts" and r["phase"] == "optimized")  # fmt: skip
+    assert arm[:6] == own  # the same search as the spec's own until it restarts
+    (log,) = [s for s in summary["arm_searches"] if s["arm"] == "restarts"]
+    assert log["restarted_at"] == [2] and log["stopped_early_at"] == 4
+    seed = derive_seed(load_spec(spec_path).seed, "search", "libero_spatial", 0, "patch")
+    fresh = derive_rng(seed, "restart", 1).uniform(-1, 1, 2)
+    assert np.allclose(log["generations"][2]["sampled_from"]["center"], fresh)
+    entry = summary["arms"]["libero_spatial"]["patch"]["restarts"]
+    assert entry["restarts"] == {"0": 1} and entry["episodes"] == 12 and entry["generations"] == {"0": 4}
+    (table,) = [t for t in ablation_tables(summary, load_spec(spec_path), []) if t.id == "budget"]
+    assert table.title == "CMA-ES against CMA-ES with restarts at an equal budget"
+    assert table.rows[1].restarted == "restarted 1 time in 1 tasks" and "up to 1 restart" in table.rows[1].settings
+
+    part = tmp_path / "part"
+    shutil.copytree(out, part)
+    (part / "summary.json").unlink()
+    lines = (part / "episodes.jsonl").read_text().splitlines(keepends=True)
+    cut = [line for line in lines if not ('"arm":"restarts"' in line and '"generation":3' in line)]
+    assert len(lines) - len(cut) == 3
+    (part / "episodes.jsonl").write_text("".join(cut))
+    run_benchmark(spec_path, GOOD, part, resume=True, frames=False)
     assert comparable(part / "episodes.jsonl") == comparable(out / "episodes.jsonl")

@@ -43,10 +43,11 @@ def label(phase: str, arm: str | None) -> str:
 
 def earliest_generations(settings: OptimizerSettings, stopping: EarlyStopping) -> int:
     """The fewest generations a search can run: early stopping looks at two windows of generations, and
-    never before its min_generations (evabench.search.PlateauStopper)."""
+    never before its min_generations (evabench.search.PlateauStopper); a search with restarts begins that
+    count again at each restart and stops only once it has none left."""
     if not stopping.enabled:
         return settings.generations
-    return min(settings.generations, max(stopping.min_generations, 2 * stopping.window))
+    return min(settings.generations, (settings.restarts + 1) * max(stopping.min_generations, 2 * stopping.window))
 
 
 def search_episodes(protocol: Protocol) -> list[tuple[str, int, int]]:

@@ -135,6 +135,8 @@ class SearchLog:
     generations: list[dict[str, Any]] = field(default_factory=list)
     final: dict[str, Any] | None = None
     stopped_early_at: int | None = None
+    restarted_at: list[int] = field(default_factory=list)
+    """The generations after which a search with restarts began again (the plateau rule fired there)."""
     not_applicable: str | None = None
 
 
@@ -257,8 +259,12 @@ class Campaign:
         self.logs.append(log)
         ablations = arm is None
         optimizer = make_optimizer(settings, space.dim, derive_seed(spec.seed, "search", suite.name, task, kind))
-        stopper = PlateauStopper(stopping_settings.window, stopping_settings.min_delta,
-                                 stopping_settings.min_generations, stopping_settings.enabled)  # fmt: skip
+
+        def plateau() -> PlateauStopper:
+            return PlateauStopper(stopping_settings.window, stopping_settings.min_delta,
+                                  stopping_settings.min_generations, stopping_settings.enabled)  # fmt: skip
+
+        stopper = plateau()
         generations_run = 0
         searched: list[dict[str, Any]] = []
         for g in range(settings.generations):
@@ -277,13 +283,17 @@ class Campaign:
             generations_run = g + 1
             log.generations.append(self._generation_entry(g, dist, space, results))
             if stopper.update(np.array([r["objective"]["normalized"] for r in results])):
+                if generations_run < settings.generations and optimizer.restart():
+                    log.restarted_at.append(generations_run)
+                    stopper = plateau()
+                    continue
                 log.stopped_early_at = generations_run
                 break
         if ablations and generations_run in p.ablation_generations:
             yield self._from_distribution(
                 suite, task, kind, "ablation-generation", optimizer.distribution(), generations_run
             )
-        final = optimizer.distribution()
+        final = optimizer.final_distribution()
         if final is None:  # random search: no distribution to sample a Best phase from
             log.final = {"generations": generations_run}
         else:

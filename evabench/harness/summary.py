@@ -158,6 +158,7 @@ def _search_entry(log, records) -> dict[str, Any]:
         "variation": log.variation,
         "generations": log.generations,
         "stopped_early_at": log.stopped_early_at,
+        **({"restarted_at": log.restarted_at} if log.restarted_at else {}),
         "final": log.final,
         "failure_rate_by_generation": {str(g): rec.rate(rs) for g, rs in sorted(curve.items())},
         "failure_rate_by_scale_index": {str(i): rec.rate(rs) for i, rs in sorted(scale.items())},
@@ -181,6 +182,7 @@ def arms_table(records: list[dict[str, Any]], spec, logs) -> dict[str, Any]:
       and of its Top phase (its top-k configurations run again);
     - `search`: the failure rate over the search's own candidates, and `episodes`, how many it ran;
     - `generations`, `stopped_early`: per task, generations run and whether the plateau rule ended them;
+      `restarts`, for a search with restarts: per task, how many times it began again;
     - `first_failure`: per task, how many candidate episodes it took to the first failed one (None: none);
     - `wall_seconds`: the episodes' own wall time summed (search, Best and Top; not the pool's wall clock).
 
@@ -190,6 +192,7 @@ def arms_table(records: list[dict[str, Any]], spec, logs) -> dict[str, Any]:
     from evabench.spec import METHOD
 
     names = [METHOD, *(a.name for a in spec.protocol.ablation_arms)]
+    settings = {METHOD: spec.protocol.optimized, **{a.name: a.optimized for a in spec.protocol.ablation_arms}}
     checked = spec.protocol.feasibility is not None
     by: dict[tuple, list[dict]] = defaultdict(list)
     for r in records:
@@ -211,6 +214,11 @@ def arms_table(records: list[dict[str, Any]], spec, logs) -> dict[str, Any]:
                     "episodes": len(phase["optimized"]),
                     "generations": {str(log.task): len(log.generations) for log in searches},
                     "stopped_early": {str(log.task): log.stopped_early_at is not None for log in searches},
+                    **(
+                        {"restarts": {str(log.task): len(log.restarted_at) for log in searches}}
+                        if settings[name].restarts
+                        else {}
+                    ),  # fmt: skip
                     "first_failure": {str(log.task): _first_failure(phase["optimized"], log.task) for log in searches},
                     "wall_seconds": round(sum(r["wall_seconds"] for r in mine), 1),
                 }

@@ -70,6 +70,14 @@ class Row:
         return f"stopped early in {sum(early)} of {len(early)}" if any(early) else ""
 
     @property
+    def restarted(self) -> str:
+        """How often a search with restarts began again, over its tasks ('' for a search without restarts)."""
+        if "restarts" not in self.entry:
+            return ""
+        counts = list(self.entry["restarts"].values())
+        return f"restarted {sum(counts)} time{'' if sum(counts) == 1 else 's'} in {len(counts)} tasks"
+
+    @property
     def minutes(self) -> float | None:
         """The search's episodes' own wall time per task, in minutes."""
         tasks = len(self.entry["generations"])
@@ -159,7 +167,7 @@ def _ablation_problems(document: Any) -> list[str]:
 def table_of(arm: Arm, spec: Spec) -> str:
     """Which table an arm belongs in, by what it changes against the spec's own search."""
     own = spec.protocol.optimized
-    if not arm.optimized.has_distribution:
+    if not arm.optimized.has_distribution or arm.optimized.restarts != own.restarts:
         return "budget"
     if not arm.optimized.adapt_sigma or arm.optimized.lr_adapt != own.lr_adapt:
         return "step_size"
@@ -180,7 +188,11 @@ def settings_text(optimized, early_stopping) -> str:
         step = f"sigma0 {optimized.sigma0:g}, learning-rate adaptation"
     else:
         step = f"sigma0 {optimized.sigma0:g}, adapted"
+    if optimized.restarts:
+        step += f", up to {optimized.restarts} restart{'s' if optimized.restarts > 1 else ''}"
     stop = "early stopping" if early_stopping.enabled else "all generations"
+    if optimized.restarts:
+        stop = "restarts where early stopping would stop"
     budget = f"{optimized.population} x {optimized.generations}"
     return f"{optimized.optimizer}: {step}; {budget}; {stop}"
 
@@ -204,7 +216,7 @@ def ablation_tables(summary: dict[str, Any], spec: Spec, paper: list[dict[str, A
                 if not members:
                     continue
                 if tid == "budget":
-                    title, note = budget_wording([arms[name].optimized.optimizer for name in members])
+                    title, note = budget_wording([budget_member(arms[name].optimized) for name in members])
                 table = Table(tid, title, note, suite, variation, in_search=in_search)
                 if reported is not None:
                     table.paper_source, table.paper_setting = reported["source"], reported["setting"]
@@ -222,10 +234,20 @@ def ablation_tables(summary: dict[str, Any], spec: Spec, paper: list[dict[str, A
     return out
 
 
-def budget_wording(optimizers: list[str]) -> tuple[str, str]:
-    """The equal-budget table's title and note, naming the searches it holds beside CMA-ES."""
+#: The searches of the equal-budget table, by budget_member's name for them.
+BUDGET_MEMBERS = {"random": "random search", "restarts": "CMA-ES with restarts",
+                  **{o: f"Optuna's {name} sampler" for o, name in SAMPLERS.items()}}  # fmt: skip
+
+
+def budget_member(optimized) -> str:
+    """What an equal-budget table's search is: its optimizer, or 'restarts' for CMA-ES with restarts."""
+    return "restarts" if optimized.restarts else optimized.optimizer
+
+
+def budget_wording(members: list[str]) -> tuple[str, str]:
+    """The equal-budget table's title and note, naming the searches it holds beside CMA-ES (by budget_member)."""
     title, note = next((t, n) for tid, t, n in TABLES if tid == "budget")
-    named = ["random search" if o == "random" else f"Optuna's {SAMPLERS[o]} sampler" for o in dict.fromkeys(optimizers)]
+    named = [BUDGET_MEMBERS[m] for m in dict.fromkeys(members)]
     if named == ["random search"]:
         return title, note
     others = named[0] if len(named) == 1 else ", ".join(named[:-1]) + " and " + named[-1]

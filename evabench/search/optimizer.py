@@ -1,5 +1,5 @@
-"""CMA-ES in the normalized box [-1, 1]^d, through pycma ('cma') or cmaes ('cmaes'); random search ('random');
-Optuna's TPE ('tpe') and Gaussian-process ('gp') samplers.
+"""CMA-ES in the normalized box [-1, 1]^d, through pycma ('cma') or cmaes ('cmaes'), either with restarts;
+random search ('random'); Optuna's TPE ('tpe') and Gaussian-process ('gp') samplers.
 
 Both draw only from generators seeded by us: pycma through its `randn` option
 (with `seed: nan`, so it neither seeds nor reads `np.random`), cmaes from its
@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from evabench.seeding import derive_rng, derive_seed
 from evabench.spec import OptimizerSettings
 
 
@@ -53,13 +54,30 @@ class Distribution:
                 "mapping": self.mapping}  # fmt: skip
 
 
-class PycmaSearch:
-    def __init__(self, settings: OptimizerSettings, dim: int, seed: int):
+class _Search:
+    """What every search answers besides ask and tell."""
+
+    def distribution(self) -> Distribution | None:
+        """The distribution the next `ask` samples from (None: the search keeps none)."""
+        return None
+
+    def final_distribution(self) -> Distribution | None:
+        """The distribution a Best phase samples from once the search has ended."""
+        return self.distribution()
+
+    def restart(self) -> bool:
+        """Start again where the plateau rule fired; False: this search does not restart (or has no restart
+        left), so it stops."""
+        return False
+
+
+class PycmaSearch(_Search):
+    def __init__(self, settings: OptimizerSettings, dim: int, seed: int, mean: np.ndarray | None = None):
         import cma
 
         rng = np.random.default_rng(seed)
         self.es = cma.CMAEvolutionStrategy(
-            np.full(dim, settings.mu0),
+            np.full(dim, settings.mu0) if mean is None else np.asarray(mean, dtype=float),
             settings.sigma0,
             {
                 "popsize": settings.population,
@@ -89,13 +107,13 @@ class PycmaSearch:
         return Distribution(center=np.asarray(es.mean, dtype=float), cov=np.asarray(cov), mapping="fold")
 
 
-class CmaesSearch:
-    def __init__(self, settings: OptimizerSettings, dim: int, seed: int):
+class CmaesSearch(_Search):
+    def __init__(self, settings: OptimizerSettings, dim: int, seed: int, mean: np.ndarray | None = None):
         import cmaes
 
         self.popsize = settings.population
         self.opt = cmaes.CMA(
-            mean=np.full(dim, settings.mu0),
+            mean=np.full(dim, settings.mu0) if mean is None else np.asarray(mean, dtype=float),
             sigma=settings.sigma0,
             bounds=np.array([[-1.0, 1.0]] * dim),
             seed=seed % 2**32,
@@ -114,7 +132,7 @@ class CmaesSearch:
         return Distribution(center=np.array(opt._mean, dtype=float), cov=opt._sigma**2 * np.array(opt._C, dtype=float))
 
 
-class RandomSearch:
+class RandomSearch(_Search):
     """Uniform samples of the box, a population per generation, learning nothing: the baseline CMA-ES must beat
     at an equal number of episodes. It has no search distribution, so no Best phase."""
 
@@ -128,11 +146,8 @@ class RandomSearch:
     def tell(self, x: np.ndarray, fitness: np.ndarray) -> None:
         pass
 
-    def distribution(self) -> None:
-        return None
 
-
-class OptunaSearch:
+class OptunaSearch(_Search):
     """One of Optuna's samplers over the box, asked a population per generation and told its fitness (maximized).
 
     'tpe': the tree-structured Parzen estimator, multivariate (it models the coordinates jointly) and with the
@@ -184,14 +199,53 @@ class OptunaSearch:
             self.study.tell(trial, float(value))
         self.asked = []
 
-    def distribution(self) -> None:
-        return None
+
+class Restarting(_Search):
+    """CMA-ES with restarts at the same population, so that it spends the same budget as the search it extends.
+
+    Its first run is the plain search (the same seed, mean and step size), so until the plateau rule first fires
+    it asks what that search asks. Each `restart` begins a fresh CMA-ES at sigma0 around a mean drawn uniformly
+    in the box, both from generators derived from the search's seed and the restart's number. The Best phase
+    samples from the run whose last generation's median fitness was the highest: the distribution that sat
+    deepest in failure when it ended (the earliest such run where several tie)."""
+
+    def __init__(self, settings: OptimizerSettings, dim: int, seed: int):
+        self.settings, self.dim, self.seed = settings, dim, seed
+        self.runs: list[PycmaSearch | CmaesSearch] = [SEARCHES[settings.optimizer](settings, dim, seed)]
+        self.medians: list[float | None] = [None]
+        """Each run's last generation's median fitness (None: not yet told)."""
+
+    def ask(self) -> np.ndarray:
+        return self.runs[-1].ask()
+
+    def tell(self, x: np.ndarray, fitness: np.ndarray) -> None:
+        self.runs[-1].tell(x, fitness)
+        self.medians[-1] = float(np.median(fitness))
+
+    def distribution(self) -> Distribution:
+        return self.runs[-1].distribution()
+
+    def final_distribution(self) -> Distribution:
+        told = [i for i, median in enumerate(self.medians) if median is not None]
+        if not told:
+            return self.distribution()
+        return self.runs[max(told, key=lambda i: (self.medians[i], -i))].distribution()
+
+    def restart(self) -> bool:
+        k = len(self.runs)
+        if k > self.settings.restarts:
+            return False
+        mean = derive_rng(self.seed, "restart", k).uniform(-1.0, 1.0, self.dim)
+        search = SEARCHES[self.settings.optimizer]
+        self.runs.append(search(self.settings, self.dim, derive_seed(self.seed, "restart", k), mean=mean))
+        self.medians.append(None)
+        return True
 
 
 SEARCHES = {"cma": PycmaSearch, "cmaes": CmaesSearch, "random": RandomSearch, "tpe": OptunaSearch, "gp": OptunaSearch}
 
 
-def make_optimizer(
-    settings: OptimizerSettings, dim: int, seed: int
-) -> PycmaSearch | CmaesSearch | RandomSearch | OptunaSearch:
+def make_optimizer(settings: OptimizerSettings, dim: int, seed: int) -> _Search:
+    if settings.restarts:
+        return Restarting(settings, dim, seed)
     return SEARCHES[settings.optimizer](settings, dim, seed)
