@@ -26,6 +26,8 @@ its load, the GL renderer and the date, so a table can be read against its condi
             it, two whole runs taken in turn: seconds per candidate, and the oracle's episode against the policy's
   demos     an oracle demonstration recorded whole against one keeping every 3rd step (`evabench demos --every
             3`: the cameras draw only at the kept steps), in one process, taken in turn
+  records   schema validation of a committed result's records (what verify, the leaderboard build and
+            add-result do to every line), with the fast path for long arrays against the full element walk
 """
 
 from __future__ import annotations
@@ -53,7 +55,7 @@ from evabench.sim.render import PROFILES, STOCK_DRAWING, Camera, Drawing
 
 REPO = Path(__file__).resolve().parents[1]
 SECTIONS = ("step", "reset", "render", "profiles", "batch", "memory", "workers", "digests", "physics", "pins",
-            "feasible", "demos")  # fmt: skip
+            "feasible", "demos", "records")  # fmt: skip
 SUITE, TASK = "libero_object", 0
 SIZE = 128
 
@@ -737,6 +739,37 @@ def bench_demos(repeats: int) -> None:
         f"  per step: {whole / steps * 1e3:.1f} ms against {third / steps * 1e3:.1f} ms; the kept steps the "
         f"whole one's, bit for bit: {'yes' if same else 'NO'}"
     )
+
+
+# -- records -------------------------------------------------------------------------------------------
+
+
+def bench_records(repeats: int) -> None:
+    import jsonschema
+
+    from evabench import validation
+
+    result = REPO / "leaderboard" / "eva-libero-ablations-efficient" / "visuomotor-spatial"
+    records = [json.loads(line) for line in (result / "episodes.jsonl").read_text().splitlines()]
+    schema = validation.load_schema("episode.schema.json")
+    walk = jsonschema.validators.extend(jsonschema.Draft202012Validator, type_checker=validation._Checked.TYPE_CHECKER)
+    same = all(validation.schema_problems(r, schema) == [] and not list(walk(schema).iter_errors(r)) for r in records)
+
+    def fast():
+        for r in records:
+            validation.schema_problems(r, schema)
+
+    def full():
+        for r in records:
+            list(walk(schema).iter_errors(r))
+
+    t_fast, t_full = interleaved(fast, full, max(3, repeats // 4))
+    steps = sum(r["steps"] for r in records)
+    print(f"\nrecords: schema validation of {len(records)} records ({steps} steps) of {result.parent.name}")
+    row("the full element walk (jsonschema's items)", t_full)
+    row("the fast path for plainly valid arrays", t_fast, t_full, "of the full walk")
+    print(f"  per record: {t_full / len(records) * 1e3:.2f} ms against {t_fast / len(records) * 1e3:.2f} ms; "
+          f"both find every record valid: {'yes' if same else 'NO'}")  # fmt: skip
 
 
 def main() -> None:

@@ -11,6 +11,8 @@ import difflib
 import functools
 import json
 import math
+import re
+from collections.abc import Callable
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -194,11 +196,106 @@ def _finite_number(checker: Any, instance: Any) -> bool:
     return isinstance(instance, int) or math.isfinite(instance)
 
 
+#: Keywords whose meaning _plainly_valid decides for itself: a schema with any other goes to the validator.
+_PLAIN = frozenset(
+    {"type", "items", "minItems", "maxItems", "minimum", "maximum", "exclusiveMinimum", "exclusiveMaximum",
+     "pattern", "description"}
+)  # fmt: skip
+_TYPES: dict[str, Callable[[Any], bool]] = {
+    "number": lambda v: _finite_number(None, v),
+    "integer": lambda v: isinstance(v, int) and not isinstance(v, bool),  # 1.0 is one too: left to the validator
+    "string": lambda v: isinstance(v, str),
+    "array": lambda v: isinstance(v, list),
+    "object": lambda v: isinstance(v, dict),
+    "boolean": lambda v: isinstance(v, bool),
+    "null": lambda v: v is None,
+}
+
+
+def _plainly_valid(instance: Any, schema: Any) -> bool:
+    """Whether `instance` surely satisfies `schema`, a schema of the _PLAIN keywords only: each applies to the
+    types it names, as in JSON Schema. False says only "not shown here"; the validator then decides, and
+    describes what is wrong. The fast path for a record's long arrays of numbers and digests, which the
+    generic validator walks element by element."""
+    check = _plain_check(schema)
+    return check is not None and check(instance)
+
+
+_checks: dict[int, tuple[Any, Callable[[Any], bool] | None]] = {}
+"""_plain_check's, by the schema's id (the schema kept beside it, so that the id stays its own)."""
+
+
+def _plain_check(schema: Any) -> Callable[[Any], bool] | None:
+    """_plainly_valid's test for `schema`, made once per schema; None where it has other keywords."""
+    entry = _checks.get(id(schema))
+    if entry is None or entry[0] is not schema:
+        entry = _checks[id(schema)] = (schema, _make_check(schema))
+    return entry[1]
+
+
+def _make_check(schema: Any) -> Callable[[Any], bool] | None:
+    if not isinstance(schema, dict) or not schema.keys() <= _PLAIN:
+        return None
+    if schema.keys() - {"description"} == {"type"} and schema["type"] == "number":
+        return _plain_number  # an action's or a position's coordinates: most of what a record holds
+    named = _listed(schema["type"]) if "type" in schema else []
+    if not all(t in _TYPES for t in named):
+        return None
+    types = [_TYPES[t] for t in named]
+    low, high = schema.get("minimum"), schema.get("maximum")
+    above, below = schema.get("exclusiveMinimum"), schema.get("exclusiveMaximum")
+    pattern = re.compile(schema["pattern"]) if "pattern" in schema else None
+    least, most = schema.get("minItems", 0), schema.get("maxItems")
+    items = _plain_check(schema["items"]) if "items" in schema else None
+    if "items" in schema and items is None:
+        items = _never
+
+    def check(v: Any) -> bool:
+        if types and not any(t(v) for t in types):
+            return False
+        if isinstance(v, bool):  # no number to JSON Schema: no numeric keyword applies
+            return True
+        if isinstance(v, int | float):
+            if isinstance(v, float) and not math.isfinite(v):
+                return False  # the validator says what is wrong with it
+            return ((low is None or v >= low) and (high is None or v <= high)
+                    and (above is None or v > above) and (below is None or v < below))  # fmt: skip
+        if isinstance(v, str):
+            return pattern is None or pattern.search(v) is not None
+        if isinstance(v, list):
+            return least <= len(v) and (most is None or len(v) <= most) and (items is None or all(map(items, v)))
+        return True
+
+    return check
+
+
+def _plain_number(v: Any) -> bool:
+    """A JSON number, finite (exactly a float or an int: anything else is left to the validator)."""
+    kind = type(v)
+    return kind is int or (kind is float and math.isfinite(v))
+
+
+def _never(_: Any) -> bool:
+    return False
+
+
+_stock_items = jsonschema.Draft202012Validator.VALIDATORS["items"]
+
+
+def _items(validator: Any, items: Any, instance: Any, schema: dict[str, Any]):
+    """Draft 2020-12's `items`, skipping the walk where every element is plainly valid (_plainly_valid)."""
+    if "prefixItems" not in schema and isinstance(instance, list) and all(_plainly_valid(v, items) for v in instance):
+        return
+    yield from _stock_items(validator, items, instance, schema)
+
+
 #: Draft 2020-12 where a number is finite: YAML's .inf and .nan (and JSON's Infinity, NaN) are not numbers.
-_Validator = jsonschema.validators.extend(
+_Checked = jsonschema.validators.extend(
     jsonschema.Draft202012Validator,
     type_checker=jsonschema.Draft202012Validator.TYPE_CHECKER.redefine("number", _finite_number),
 )
+#: The same, with the fast path for arrays: the same problems, found without visiting every valid element.
+_Validator = jsonschema.validators.extend(_Checked, validators={"items": _items})
 
 
 def _non_finite(value: Any) -> bool:
