@@ -56,3 +56,15 @@ def site(results_dir, tmp_path_factory):
     out = tmp_path_factory.mktemp("site") / "site"
     report = build_site(results_dir, out, [SPECS])
     return out, report
+
+
+@pytest.fixture(scope="session")
+def committed_build(tmp_path_factory):
+    """The site as leaderboard/ and benchmark_specs/ build it now, and the build report: built once for the tests
+    that check the committed results (test_build) and the committed site/ (test_committed_site)."""
+    from evabench.leaderboard import build_site
+    from tests.helpers import REPO
+
+    out = tmp_path_factory.mktemp("committed-site") / "site"
+    report = build_site(REPO / "leaderboard", out, [REPO / "benchmark_specs"])
+    return out, report

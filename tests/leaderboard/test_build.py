@@ -418,16 +418,14 @@ def test_bad_command_line_input_is_a_clear_error(tmp_path):
 
 
 @pytest.mark.slow
-def test_the_committed_leaderboard_builds_with_every_result_accepted(tmp_path):
+def test_the_committed_leaderboard_builds_with_every_result_accepted(committed_build):
     """leaderboard/ as committed: each result passes every check against benchmark_specs/ (none left out)."""
-    from tests.helpers import REPO
-
-    report = build_site(REPO / "leaderboard", tmp_path / "site", [REPO / "benchmark_specs"])
+    built, report = committed_build
     assert report.rejected == []
     accepted = {f"{r.spec.name}/{r.name}" for r in report.included}
     assert {"eva-libero-lite-clean/visuomotor", "eva-libero-lite/oracle", "eva-libero-lite/visuomotor",
             "eva-libero-lite-fast/visuomotor"} <= accepted  # fmt: skip
-    assert (tmp_path / "site" / "policies" / "eva-libero-lite-clean" / "visuomotor.html").is_file()
+    assert (built / "policies" / "eva-libero-lite-clean" / "visuomotor.html").is_file()
 
 
 def test_a_policy_page_says_where_its_bits_hold(site):

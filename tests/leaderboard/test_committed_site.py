@@ -7,7 +7,6 @@ from pathlib import Path
 
 import pytest
 
-from evabench.leaderboard import build_site
 from tests.helpers import REPO
 
 SITE = REPO / "site"
@@ -34,10 +33,9 @@ def differences(committed: Path, built: Path) -> list[str]:
 
 
 @pytest.mark.slow
-def test_the_committed_site_is_what_a_rebuild_gives(tmp_path):
+def test_the_committed_site_is_what_a_rebuild_gives(committed_build):
     assert SITE.is_dir(), f"site/ is missing: {REBUILD}"
-    built = tmp_path / "site"
-    report = build_site(REPO / "leaderboard", built, [REPO / "benchmark_specs"])
+    built, report = committed_build
     found = differences(SITE, built)
     shown = found[:30] + ([f"... and {len(found) - 30} more"] if len(found) > 30 else [])
     left_out = [f"leaderboard/{r.name}: {p}" for r in report.rejected for p in r.problems]
