@@ -12,16 +12,22 @@
 # - cma-restarts: pycma's CMA-ES (step size adapted) that begins again from a
 #   fresh mean where a shorter plateau rule fires (at the earliest after 4
 #   generations), at most twice, within the same 10 generations.
-# Drawn with the fast profile's current version (3), as the committed
-# eva-libero-ablations result (version 2 of that spec) was: its Clean, Random,
-# the method's and random search's episodes are expected to be that result's
-# bit for bit, and cma-fixed is its fixed-medium run for all 10 generations.
+# Every search checks feasibility inside it (protocol.feasibility, as
+# eva-libero-ablations-in-search does): a candidate's failure counts toward
+# the objective only where the privileged oracle succeeds at the same
+# configuration, so each arm is measured on the failures that are the
+# policy's: Best (feasible), Top, and the candidates to the first feasible
+# failure. Drawn with the fast profile's current version (3), as the committed
+# in-search result was: its Clean, Random, the method's and random search's
+# episodes are expected to be that result's bit for bit, and cma-fixed is its
+# fixed-medium run carried on to all 10 generations.
 name: eva-libero-ablations-optimizers
 version: 1
 seed: 20261217
 description: >
   LIBERO-Spatial tasks 1, 2 and 6, init states 0-9, object rotation over the
-  paper's full space; drawn with the fast render profile. CMA-ES with
+  paper's full space; drawn with the fast render profile; the oracle's
+  feasibility check inside every search. CMA-ES with
   learning-rate adaptation (6 candidates, at most 10 generations, early
   stopping) beside five searches at the same budget of 60 candidates a task:
   CMA-ES with a fixed step size, random search, Optuna's TPE and its
@@ -59,6 +65,7 @@ protocol:
     sigma0: 0.3
     mu0: 0.0
   early_stopping: {enabled: true, window: 3, min_delta: 0.02, min_generations: 5}
+  feasibility: {}
   objective: {failure_weight: auto, alignment: truncate}
   evaluation: {episodes_per_task: 6}
   ablations:

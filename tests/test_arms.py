@@ -77,6 +77,8 @@ def test_the_optimizers_spec_gives_every_arm_the_same_budget_on_the_ablation_spe
     assert all(not a.early_stopping.enabled for a in others)
     assert restarts.optimized.restarts == 2 and restarts.optimized.adapt_sigma and restarts.early_stopping.enabled
     assert (spec.render.profile, spec.render.profile_version, spec.render.observed_at) == ("fast", 3, "robosuite")
+    in_search = load_spec(REPO / "benchmark_specs" / "eva-libero-ablations-in-search.yaml")
+    assert spec.protocol.feasibility == in_search.protocol.feasibility is not None  # the oracle inside every search
     plan = Campaign(spec).plan()
     arms = {row: plan.most[row].episodes for row in plan.most if row.startswith("optimized@")}
     names = ("cma-fixed", "random-search", "tpe", "gp", "cma-restarts")
