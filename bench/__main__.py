@@ -745,14 +745,12 @@ def bench_demos(repeats: int) -> None:
 
 
 def bench_records(repeats: int) -> None:
-    import jsonschema
-
     from evabench import validation
 
     result = REPO / "leaderboard" / "eva-libero-ablations-efficient" / "visuomotor-spatial"
     records = [json.loads(line) for line in (result / "episodes.jsonl").read_text().splitlines()]
     schema = validation.load_schema("episode.schema.json")
-    walk = jsonschema.validators.extend(jsonschema.Draft202012Validator, type_checker=validation._Checked.TYPE_CHECKER)
+    walk = validation._Checked  # the same validator without the fast path: every element walked
     same = all(validation.schema_problems(r, schema) == [] and not list(walk(schema).iter_errors(r)) for r in records)
 
     def fast():

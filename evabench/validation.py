@@ -284,7 +284,8 @@ _stock_items = jsonschema.Draft202012Validator.VALIDATORS["items"]
 
 def _items(validator: Any, items: Any, instance: Any, schema: dict[str, Any]):
     """Draft 2020-12's `items`, skipping the walk where every element is plainly valid (_plainly_valid)."""
-    if "prefixItems" not in schema and isinstance(instance, list) and all(_plainly_valid(v, items) for v in instance):
+    check = _plain_check(items) if "prefixItems" not in schema and isinstance(instance, list) else None
+    if check is not None and all(map(check, instance)):
         return
     yield from _stock_items(validator, items, instance, schema)
 

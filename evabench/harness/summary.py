@@ -192,7 +192,7 @@ def arms_table(records: list[dict[str, Any]], spec, logs) -> dict[str, Any]:
     from evabench.spec import METHOD
 
     names = [METHOD, *(a.name for a in spec.protocol.ablation_arms)]
-    settings = {METHOD: spec.protocol.optimized, **{a.name: a.optimized for a in spec.protocol.ablation_arms}}
+    settings = {name or METHOD: optimized for name, optimized, _ in spec.protocol.searches()}
     checked = spec.protocol.feasibility is not None
     by: dict[tuple, list[dict]] = defaultdict(list)
     for r in records:
