@@ -38,6 +38,19 @@ def trusted_specs():
     return specs
 
 
+@pytest.fixture(scope="module")
+def checked_result(trusted_specs):
+    """folder -> (result, problems) of the build's checks, each committed result checked once per module."""
+    cache: dict[Path, tuple] = {}
+
+    def check(folder: Path):
+        if folder not in cache:
+            cache[folder] = check_result(folder, trusted_specs)
+        return cache[folder]
+
+    return check
+
+
 def test_there_are_committed_results_to_re_run():
     assert {label(f) for f in COMMITTED} >= {
         "eva-libero-lite-clean/visuomotor",
@@ -49,8 +62,8 @@ def test_there_are_committed_results_to_re_run():
 
 @pytest.mark.slow
 @pytest.mark.parametrize("folder", COMMITTED, ids=label)
-def test_a_committed_result_reproduces(folder: Path, trusted_specs):
-    result, problems = check_result(folder, trusted_specs)  # the build's checks, and the trusted spec it ran
+def test_a_committed_result_reproduces(folder: Path, checked_result):
+    result, problems = checked_result(folder)  # the build's checks, and the trusted spec it ran
     assert problems == []
     submission = REPO / "submissions" / folder.name
     assert submission.is_dir(), f"{folder}: no submissions/{folder.name}/ to re-run it with"
@@ -64,7 +77,7 @@ def test_a_committed_result_reproduces(folder: Path, trusted_specs):
 
 
 @pytest.mark.slow
-def test_no_policy_is_evaluated_on_an_init_state_it_was_trained_on(trusted_specs):
+def test_no_policy_is_evaluated_on_an_init_state_it_was_trained_on(checked_result):
     """The hold-out, over what is committed. A trained submission's train.json names the init states it saw per
     suite; none may be evaluated by a committed result of it, nor of its baseline (the before/after compares the
     two on the baseline's specs)."""
@@ -77,7 +90,7 @@ def test_no_policy_is_evaluated_on_an_init_state_it_was_trained_on(trusted_specs
             continue
         baseline = yaml.safe_load((folder / "submission.yaml").read_text()).get("baseline")
         for result_folder in (f for f in COMMITTED if f.name in (folder.name, baseline)):
-            result, problems = check_result(result_folder, trusted_specs)
+            result, problems = checked_result(result_folder)
             assert problems == []
             for suite in result.spec.suites:
                 overlap = sorted(set(seen.get(suite.name, ())) & set(suite.init_states))
