@@ -20,7 +20,7 @@ observes:
 privileged: false
 weights:
 - path: policy.pt
-  sha256: 068f76e516c5bec58f553c90a65dd187f9c3d3a54f066068fb9223230f420c17
+  sha256: 57d2dedeb413566a6a430f1af475134b2e1d62ba8bf354daaf298e3073a3b0c0
 notes: 'The learned reference: a CNN per camera (FiLM-conditioned on the instruction, spatial-softmax
   keypoints) and an MLP head, trained on this CPU by behaviour cloning of the oracle''s demonstrations
   and DAgger rounds labelled by the oracle (scripts/train_visuomotor.sh). It sees the agent-view and wrist
