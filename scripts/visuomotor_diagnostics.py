@@ -103,6 +103,11 @@ def instruction_errors(weights: Path, folder: Path, rows: int = 300, seed: int =
     return errors, demos.instructions
 
 
+def shown(value: float, form: str) -> str:
+    """A number as `form` gives it; '-' where there were no episodes to measure."""
+    return "-" if np.isnan(value) else format(value, form)
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     commands = parser.add_subparsers(dest="command", required=True)
@@ -122,9 +127,11 @@ def main(argv: list[str] | None = None) -> None:
             t = label_distances(path)
             line = f"{path.parent.name}/{t.file}: task {t.task}, {t.finished} of {t.episodes} finished, {t.steps} steps"
             if args.command == "labels":
+                arm = [shown(x, ".3f") for x in t.arm_mse]
+                gripper = [shown(x, ".0%") for x in t.gripper_differs]
                 line += (
-                    f"; label - executed arm MSE {t.arm_mse[0]:.3f} finished, {t.arm_mse[1]:.3f} failed; "
-                    f"gripper differs {t.gripper_differs[0]:.0%} finished, {t.gripper_differs[1]:.0%} failed"
+                    f"; label - executed arm MSE {arm[0]} finished, {arm[1]} failed; "
+                    f"gripper differs {gripper[0]} finished, {gripper[1]} failed"
                 )
             print(line)
         return

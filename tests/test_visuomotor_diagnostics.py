@@ -69,6 +69,11 @@ def test_label_distances_separate_finished_and_failed_episodes(tmp_path):
                           str(tmp_path)], capture_output=True, text=True, check=True).stdout  # fmt: skip
     assert "task 3, 1 of 3 finished, 24 steps" in out
     assert "arm MSE 0.000 finished, 0.125 failed; gripper differs 0% finished, 25% failed" in out
+    write_task_file(tmp_path / "b_demo.hdf5", 4, "pick up the milk",
+                    [{"actions": labels, "images": images(8, rng), "success": True}])  # fmt: skip
+    out = subprocess.run([sys.executable, str(REPO / "scripts" / "visuomotor_diagnostics.py"), "labels",
+                          str(tmp_path)], capture_output=True, text=True, check=True).stdout  # fmt: skip
+    assert "task 4, 1 of 1 finished, 8 steps; label - executed arm MSE 0.000 finished, - failed" in out
 
 
 def test_an_empty_folder_is_an_error_naming_it(tmp_path):
