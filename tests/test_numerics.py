@@ -96,3 +96,30 @@ def test_the_command_starts_itself_again_pinned_and_a_pinned_run_verifies_bit_fo
     done = subprocess.run(verify, capture_output=True, text=True, env=clean, cwd=REPO)
     assert "CPU:" not in done.stdout and "by outcome" not in done.stdout, done.stdout
     assert f"{runs['plain']}: verified" in done.stdout, done.stdout + done.stderr
+
+
+def test_add_result_and_the_leaderboard_build_pin_before_they_re_plan_a_recorded_search(monkeypatch, tmp_path):
+    """Checking a result re-plans its searches from its records, and Optuna's GP sampler plans other last digits
+    unpinned (past the resume tolerance on an AVX-512 CPU): both commands pin first, add-result as the run was
+    recorded, the build wherever the CPU can."""
+    from evabench.cli import main
+    from evabench.cli import results as commands
+
+    calls = []
+
+    class Stop(Exception):
+        pass
+
+    def planned(*args, **kwargs):
+        calls.append("plan")
+        raise Stop
+
+    monkeypatch.setattr(commands, "pin_as_recorded", lambda folder: calls.append(f"pin as {folder.name}"))
+    monkeypatch.setattr(commands, "pin_for_checks", lambda: calls.append("pin"))
+    monkeypatch.setattr("evabench.leaderboard.results.check_filable", planned)
+    monkeypatch.setattr("evabench.leaderboard.build.build_site", planned)
+    with pytest.raises(Stop):
+        main(["add-result", str(tmp_path / "run"), "--submission", str(GOOD)])
+    with pytest.raises(Stop):
+        main(["leaderboard", "--results", str(tmp_path), "--out", str(tmp_path / "site")])
+    assert calls == ["pin as run", "plan", "pin", "plan"]

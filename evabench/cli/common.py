@@ -48,6 +48,19 @@ def pin_if(wanted: bool) -> None:
         numerics.pin()
 
 
+def pin_for_checks() -> None:
+    """Pin this process's numerics where this CPU can run the pins, for a command that checks recorded results
+    without knowing in advance how each was recorded (the leaderboard build). Checking a result re-plans its
+    searches from its records, and Optuna's Gaussian-process sampler plans other last digits unpinned, past
+    the resume tolerance by its fifth generation (measured on this AMD EPYC with AVX-512: 2.9e-9), so the
+    same result would be accepted pinned and refused unpinned. Results recorded unpinned re-plan within the
+    tolerance either way (CMA-ES's linear algebra differs by about 1e-14)."""
+    from evabench import numerics
+
+    if all(feature in numerics.cpu_features() for feature in numerics.PINNED_FEATURES):
+        numerics.pin()
+
+
 def pin_as_recorded(folder: Path) -> None:
     """Pin this process's numerics where the run or result in `folder` was recorded under a pinned profile
     (its summary's render settings, else its manifest's spec), before verify or replay computes anything."""

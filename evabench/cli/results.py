@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from evabench.cli.common import pin_as_recorded
+from evabench.cli.common import pin_as_recorded, pin_for_checks
 from evabench.errors import UserError
 from evabench.leaderboard import DEFAULT_SPECS
 
@@ -42,8 +42,8 @@ def cmd_add_result(args: argparse.Namespace) -> int:
     from evabench.audit.verify import print_report, verify_run
     from evabench.leaderboard.results import add_result, check_filable
 
+    pin_as_recorded(args.run)  # first: checking the coverage plans the run's searches (Optuna's GP differs unpinned)
     coverage = check_filable(args.run, args.partial, args.spec)  # before re-running anything
-    pin_as_recorded(args.run)
     report = verify_run(args.run, args.sample, spec_path=args.spec, submission_path=args.submission)
     print_report(report, args.run)
     if not report.ok:
@@ -95,6 +95,7 @@ def cmd_leaderboard(args: argparse.Namespace) -> int:
     from evabench.leaderboard import before_after
     from evabench.leaderboard.build import build_site
 
+    pin_for_checks()
     report = build_site(args.results, args.out, args.specs or [DEFAULT_SPECS])
     for warning in report.warnings:
         print(f"warning: {warning}", file=sys.stderr)
