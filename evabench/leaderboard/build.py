@@ -281,7 +281,7 @@ def policy_files(
     data, root = f"data/{result.key}", "../../"
     files: dict[str, bytes] = {}
     frame = agg.episodes_frame(result.records)
-    search_plots, scale_plots, eef_plots = _plot_sections(result, files, data, root)
+    search_plots, scale_plots, arm_plots, eef_plots = _plot_sections(result, files, data, root)
     feasibility = agg.feasibility_rows(summary, block.cells)
     tasks, task_columns = _task_table(frame, agg.weighed(spec))
     context = {
@@ -298,6 +298,7 @@ def policy_files(
         "task_columns": task_columns,
         "search_plots": search_plots,
         "scale_plots": scale_plots,
+        "arm_plots": arm_plots,
         "eef_plots": eef_plots,
         "frames": _frame_section(result, files, data, root),
         "feasibility": feasibility,
@@ -316,11 +317,11 @@ def policy_files(
     return files
 
 
-def _plot_sections(result: Result, files: dict[str, bytes], data: str, root: str) -> tuple[list, list, list]:
-    """The search curves, the scale curves and the end-effector paths of the worst episodes: SVGs into
-    `files`, and what the page shows of each."""
+def _plot_sections(result: Result, files: dict[str, bytes], data: str, root: str) -> tuple[list, list, list, list]:
+    """The search curves, the scale curves, the per-search curves of a run with ablation arms and the
+    end-effector paths of the worst episodes: SVGs into `files`, and what the page shows of each."""
     summary = result.summary
-    search_plots, scale_plots, eef_plots = [], [], []
+    search_plots, scale_plots, arm_plots, eef_plots = [], [], [], []
     curves = agg.search_curves(summary)
     for suite, variation in _pairs(curves):
         file = f"{data}/plots/search-{suite}-{variation}.svg"
@@ -331,6 +332,11 @@ def _plot_sections(result: Result, files: dict[str, bytes], data: str, root: str
         file = f"{data}/plots/scale-{suite}-{variation}.svg"
         files[file] = _text(plots.scale_curve(scales, suite, variation))
         scale_plots.append({"src": f"{root}{file}", "title": _title(suite, variation)})
+    failed, feasible = agg.search_arm_curves(result.records)
+    for suite, variation in _pairs(failed):
+        file = f"{data}/plots/arms-{suite}-{variation}.svg"
+        files[file] = _text(plots.search_arms_curve(failed, feasible, suite, variation))
+        arm_plots.append({"src": f"{root}{file}", "title": _title(suite, variation), "feasible": feasible is not None})
     for variation, (worst, clean) in agg.worst_pairs(summary, result.records).items():
         file = f"{data}/plots/eef-{variation}.svg"
         files[file] = _text(plots.eef_path(worst, clean))
@@ -339,7 +345,7 @@ def _plot_sections(result: Result, files: dict[str, bytes], data: str, root: str
         if clean is None:
             title += " (no clean episode from this init state)"
         eef_plots.append({"src": f"{root}{file}", "title": title})
-    return search_plots, scale_plots, eef_plots
+    return search_plots, scale_plots, arm_plots, eef_plots
 
 
 def _frame_section(result: Result, files: dict[str, bytes], data: str, root: str) -> list[dict]:

@@ -15,7 +15,7 @@ import matplotlib
 import pandas as pd
 from matplotlib.figure import Figure
 
-from evabench.leaderboard.aggregate import SUITE_LABELS
+from evabench.leaderboard.aggregate import OWN_SEARCH, SUITE_LABELS
 
 RC = {
     "svg.hashsalt": "evabench-leaderboard",
@@ -71,6 +71,35 @@ def search_curve(curves: pd.DataFrame, suite: str, variation: str) -> str:
         _percent_axis(ax)
         ax.set_title(f"{SUITE_LABELS.get(suite, suite)}: {VARIATION_LABELS.get(variation, variation)}", loc="left")
         ax.legend(loc="lower right", fontsize=7, frameon=False)
+        return to_svg(fig)
+
+
+#: One colour per search on the per-search curves: the spec's own first (black, thicker), then the arms by name.
+SEARCH_COLOURS = ("#000000", "#e66101", "#5e3c99", "#1b9e77", "#2c7bb6", "#d7191c", "#e7298a", "#66a61e")
+
+
+def search_arms_curve(failed: pd.DataFrame, feasible: pd.DataFrame | None, suite: str, variation: str) -> str:
+    """Per search, the share of each generation's candidates that failed (and, beside, failed feasibly)."""
+    panels = [("failed", failed)] + ([("failed where the oracle succeeded", feasible)] if feasible is not None else [])
+    with matplotlib.rc_context(RC):
+        fig = _figure(4.2 * len(panels) + 0.6, 3.0)
+        axes = fig.subplots(1, len(panels), sharey=True, squeeze=False)[0]
+        for ax, (title, curves) in zip(axes, panels, strict=True):
+            part = curves[(curves.suite == suite) & (curves.variation == variation)]
+            for i, search in enumerate(sorted(set(part["series"]), key=lambda name: (name != OWN_SEARCH, name))):
+                line = part[part.series == search]
+                ax.plot(line["generation"].to_numpy(), 100 * line["failure_rate"].to_numpy(), marker="o",
+                        markersize=3, linewidth=1.3 if i else 2.0, color=SEARCH_COLOURS[i % len(SEARCH_COLOURS)],
+                        label=search)  # fmt: skip
+            ax.set_xlabel("generation")
+            ax.xaxis.get_major_locator().set_params(integer=True)
+            _percent_axis(ax)
+            ax.set_ylabel("")
+            ax.set_title(f"candidates {title}", loc="left", fontsize=8)
+        axes[0].set_ylabel("share of the generation's candidates (%)")
+        axes[-1].legend(loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=7, frameon=False)
+        fig.suptitle(f"{SUITE_LABELS.get(suite, suite)}: {VARIATION_LABELS.get(variation, variation)}", x=0.02,
+                     ha="left", fontsize=9)  # fmt: skip
         return to_svg(fig)
 
 
