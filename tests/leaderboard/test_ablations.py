@@ -270,6 +270,11 @@ def test_a_search_that_checks_feasibility_shows_each_arms_best_feasible_and_firs
         assert budget[name][-1] == (str(first) if first else "none in 6 (none in 1 of 1 tasks)")
         assert summary["arms"]["libero_spatial"]["patch"][name]["first_feasible_failure"] == {"0": first}
     assert budget["random-search"][5] == "—"  # no Best phase: nothing to count
+    for name, arm in (("method", None), ("random-search", "random-search")):  # Top: its failures' labels beside it
+        top = phase(records, arm, "top")
+        failed = [r for r in top if not r["success"]]
+        real = sum(bool(r["oracle"]["success"]) for r in failed)
+        assert budget[name][3] == shown(top) + (f" ({real} of {len(failed)} failures feasible)" if failed else "")
 
 
 def test_a_plateau_rule_that_fires_after_the_last_generation_did_not_stop_the_search_early():
