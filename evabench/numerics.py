@@ -66,6 +66,11 @@ PINS = {
 PINNED_FEATURES = ("avx2", "fma")
 
 
+def can_pin() -> bool:
+    """Whether this CPU has every extension the pins need (PINNED_FEATURES)."""
+    return all(feature in cpu_features() for feature in PINNED_FEATURES)
+
+
 def _cpuinfo() -> dict[str, str]:
     fields: dict[str, str] = {}
     try:

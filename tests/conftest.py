@@ -13,7 +13,7 @@ from evabench import numerics
 # torch or a GL context loads (pytest loads none of them before this file; xdist's workers inherit it). Else, on a
 # CPU whose own kernels are not the pins' (AVX-512: OpenBLAS's SkylakeX, numpy's v4 loops), a run recorded in a
 # test's process would be of another platform class than the command that checks it.
-if all(feature in numerics.cpu_features() for feature in numerics.PINNED_FEATURES):
+if numerics.can_pin():
     numerics.pin(may_restart=False)
 from tests.helpers import GOOD, LONGEST_FIRST, SMOKE, SPECS, TINY
 

@@ -57,7 +57,7 @@ def pin_for_checks() -> None:
     tolerance either way (CMA-ES's linear algebra differs by about 1e-14)."""
     from evabench import numerics
 
-    if all(feature in numerics.cpu_features() for feature in numerics.PINNED_FEATURES):
+    if numerics.can_pin():
         numerics.pin()
 
 

@@ -27,6 +27,7 @@ import pandas as pd
 
 from evabench.harness import feasible
 from evabench.harness.records import equal_weights, wilson
+from evabench.spec import METHOD
 from evabench.stopping import confidence_sequence
 
 SUITE_LABELS = {
@@ -332,26 +333,21 @@ def search_curves(summary: dict[str, Any]) -> pd.DataFrame:
     return _pooled(rows, "generation")
 
 
-OWN_SEARCH = "method"
-"""How the site names a spec's own search beside its ablation arms."""
-
-
-def search_arm_curves(records: list[dict[str, Any]]) -> tuple[pd.DataFrame, pd.DataFrame | None]:
-    """Per search (the spec's own, named OWN_SEARCH, and each ablation arm), the share of each generation's
+def search_arm_curves(records: list[dict[str, Any]], checked: bool) -> tuple[pd.DataFrame, pd.DataFrame | None]:
+    """Per search (the spec's own, named METHOD, and each ablation arm), the share of each generation's
     candidates that failed, pooled over the tasks of each (suite, variation): (failed, failed feasibly). The
-    second is None where no candidate was checked for feasibility, else counts the failures the oracle avoided
-    at the same configuration (what a feasibility-aware search scores). Empty where the run has no arm."""
+    second is None unless the spec `checked` feasibility inside its searches, else counts the failures that
+    count there (feasible.counts: the oracle avoided them at the same configuration). Empty where the run has
+    no arm."""
     candidates = [r for r in records if r["phase"] == "optimized" and r.get("generation") is not None]
     if not any(r.get("arm") for r in candidates):
         return _pooled([], "generation"), None
-    checked = any("feasible" in (r.get("objective") or {}) for r in candidates)
-    failed, feasible = [], []
+    failed, real = [], []
     for r in candidates:
-        key = (r["suite"], r["variation"], r.get("arm") or OWN_SEARCH, r["generation"])
-        failure = not r["success"]
-        failed.append((*key, int(failure), 1))
-        feasible.append((*key, int(failure and bool((r.get("objective") or {}).get("feasible"))), 1))
-    return _pooled(failed, "generation"), _pooled(feasible, "generation") if checked else None
+        key = (r["suite"], r["variation"], r.get("arm") or METHOD, r["generation"])
+        failed.append((*key, int(not r["success"]), 1))
+        real.append((*key, int(feasible.counts(r)), 1))
+    return _pooled(failed, "generation"), _pooled(real, "generation") if checked else None
 
 
 def scale_curves(summary: dict[str, Any], ratios: tuple[float, ...]) -> pd.DataFrame:

@@ -332,7 +332,7 @@ def _plot_sections(result: Result, files: dict[str, bytes], data: str, root: str
         file = f"{data}/plots/scale-{suite}-{variation}.svg"
         files[file] = _text(plots.scale_curve(scales, suite, variation))
         scale_plots.append({"src": f"{root}{file}", "title": _title(suite, variation)})
-    failed, feasible = agg.search_arm_curves(result.records)
+    failed, feasible = agg.search_arm_curves(result.records, result.spec.protocol.feasibility is not None)
     for suite, variation in _pairs(failed):
         file = f"{data}/plots/arms-{suite}-{variation}.svg"
         files[file] = _text(plots.search_arms_curve(failed, feasible, suite, variation))

@@ -15,7 +15,8 @@ import matplotlib
 import pandas as pd
 from matplotlib.figure import Figure
 
-from evabench.leaderboard.aggregate import OWN_SEARCH, SUITE_LABELS
+from evabench.leaderboard.aggregate import SUITE_LABELS
+from evabench.spec import METHOD
 
 RC = {
     "svg.hashsalt": "evabench-leaderboard",
@@ -86,7 +87,7 @@ def search_arms_curve(failed: pd.DataFrame, feasible: pd.DataFrame | None, suite
         axes = fig.subplots(1, len(panels), sharey=True, squeeze=False)[0]
         for ax, (title, curves) in zip(axes, panels, strict=True):
             part = curves[(curves.suite == suite) & (curves.variation == variation)]
-            for i, search in enumerate(sorted(set(part["series"]), key=lambda name: (name != OWN_SEARCH, name))):
+            for i, search in enumerate(sorted(set(part["series"]), key=lambda name: (name != METHOD, name))):
                 line = part[part.series == search]
                 ax.plot(line["generation"].to_numpy(), 100 * line["failure_rate"].to_numpy(), marker="o",
                         markersize=3, linewidth=1.3 if i else 2.0, color=SEARCH_COLOURS[i % len(SEARCH_COLOURS)],

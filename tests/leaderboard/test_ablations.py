@@ -289,7 +289,8 @@ def test_a_plateau_rule_that_fires_after_the_last_generation_did_not_stop_the_se
 
 @pytest.mark.slow
 def test_every_search_has_its_curve_of_failed_candidates_by_generation_counted_from_the_records(arms_run, built):
-    from evabench.leaderboard.aggregate import OWN_SEARCH, search_arm_curves
+    from evabench.leaderboard.aggregate import search_arm_curves
+    from evabench.spec import METHOD
 
     records, page = built
     assert "Every search, generation by generation" in page
@@ -297,13 +298,13 @@ def test_every_search_has_its_curve_of_failed_candidates_by_generation_counted_f
     assert f'<img src="{src}"' in page
     svg = (arms_run.parent / "site" / "data" / "arms" / "good" / "plots" / "arms-libero_spatial-patch.svg").read_text()
     candidates = [r for r in records if r["phase"] == "optimized" and r["variation"] == "patch"]
-    searches = {r.get("arm") or OWN_SEARCH for r in candidates}
+    searches = {r.get("arm") or METHOD for r in candidates}
     assert len(searches) >= 2 and all(f">{name}<" in svg for name in searches), searches
-    failed, feasible = search_arm_curves(records)
+    failed, feasible = search_arm_curves(records, checked=False)
     assert feasible is None  # the arms spec checks no feasibility
     for search in searches:
         for generation in sorted({r["generation"] for r in candidates}):
-            those = [r for r in candidates if (r.get("arm") or OWN_SEARCH) == search and r["generation"] == generation]
+            those = [r for r in candidates if (r.get("arm") or METHOD) == search and r["generation"] == generation]
             row = failed[(failed.series == search) & (failed.generation == generation) & (failed.variation == "patch")]
             if not those:
                 assert row.empty
@@ -315,16 +316,17 @@ def test_every_search_has_its_curve_of_failed_candidates_by_generation_counted_f
 
 
 def test_a_feasibility_aware_run_s_curves_count_only_the_failures_the_oracle_avoided():
-    from evabench.leaderboard.aggregate import OWN_SEARCH, search_arm_curves
+    from evabench.leaderboard.aggregate import search_arm_curves
+    from evabench.spec import METHOD
 
     folder = REPO / "leaderboard" / "eva-libero-ablations-optimizers" / "visuomotor-spatial"
     records = list(rec.read_records(folder / "episodes.jsonl"))
-    failed, feasible = search_arm_curves(records)
+    failed, feasible = search_arm_curves(records, checked=True)
     assert feasible is not None
     candidates = [r for r in records if r["phase"] == "optimized"]
-    assert {r.get("arm") or OWN_SEARCH for r in candidates} == set(feasible.series) == set(failed.series)
+    assert {r.get("arm") or METHOD for r in candidates} == set(feasible.series) == set(failed.series)
     for (search, generation), row in feasible.set_index(["series", "generation"]).iterrows():
-        those = [r for r in candidates if (r.get("arm") or OWN_SEARCH) == search and r["generation"] == generation]
+        those = [r for r in candidates if (r.get("arm") or METHOD) == search and r["generation"] == generation]
         oracle_succeeded = [r for r in those if not r["success"] and r["oracle"]["success"]]
         assert (row.failures, row.episodes) == (len(oracle_succeeded), len(those))
     assert feasible.failures.sum() < failed.failures.sum()
